@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# The main job on one machine with no external services: installs into .venv and runs it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ -x .venv/bin/python ] || python3 -m venv .venv
+.venv/bin/python -m pip install -q --disable-pip-version-check -e . 2>&1 \
+  | grep -v '^WARNING: Location' || true
+exec .venv/bin/flightmet demo "$@"
