@@ -28,7 +28,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, linprog
+from scipy.stats import f as f_dist
 
 
 class ClockError(ValueError):
@@ -57,12 +58,47 @@ class ClockMap:
         return np.where(np.isnan(inside), line, inside)
 
 
+def _lower_hull_line(x: np.ndarray, d: np.ndarray) -> tuple[float, float]:
+    """The line under every point that is highest at the mean x (linear programme).
+
+    Its bias is the latency spread over the number of epochs, far below that of window
+    minima, so short files align as well as long ones.
+    """
+    scale = max(float(np.ptp(x)), 1.0)
+    xs = x / scale
+    res = linprog(c=[-1.0, -float(xs.mean())], A_ub=np.column_stack([np.ones_like(xs), xs]),
+                  b_ub=d, bounds=[(None, None), (None, None)], method="highs")
+    if res.status != 0:
+        raise ClockError(f"clock envelope fit failed: {res.message}")
+    return float(res.x[0]), float(res.x[1] / scale)
+
+
+def _drift_curve(x: np.ndarray, r: np.ndarray, above_s: float):
+    """A cubic for the drift's departure from a line, or None when it stays under above_s.
+
+    ``r`` are window minima above the line; their common bias (a window's minimum sits
+    above the true envelope) is removed with their median, so only the shape is kept.
+    """
+    if x.size < 8:
+        return None
+    coef = np.polyfit(x, r, 3)
+    dev = np.polyval(coef, x) - np.median(r)
+    rss0 = float(np.sum((r - r.mean()) ** 2))
+    rss1 = float(np.sum((r - np.polyval(coef, x)) ** 2))
+    # The cubic must explain the minima beyond their own scatter (F test, p < 1e-3).
+    f_stat = (rss0 - rss1) / 2.0 / max(rss1 / (x.size - 4), 1e-18)
+    if np.max(np.abs(dev)) <= above_s or f_dist.sf(f_stat, 2, x.size - 4) > 1e-3:
+        return None
+    coef[-1] -= np.median(r)
+    return np.poly1d(coef)
+
+
 def fit_clock(
     logger_s: np.ndarray,
     epoch_gps_s: np.ndarray,
     min_latency_s: float = 0.022,
     window_s: float | None = None,
-    piecewise_above_s: float = 0.002,
+    piecewise_above_s: float = 0.003,
 ) -> ClockMap:
     """Fit the logger-to-GPS map to GPS_TIME arrival stamps (see module docstring)."""
     logger_s = np.asarray(logger_s, dtype=float)
@@ -81,7 +117,7 @@ def fit_clock(
     if window_s is None:
         # Longer windows lower the bias of a window minimum (about the latency spread
         # divided by the epochs in a window); twenty windows still follow a drift change.
-        window_s = float(np.clip((e.max() - e.min()) / 20.0, 30.0, 300.0))
+        window_s = float(np.clip((e.max() - e.min()) / 20.0, 5.0, 300.0))
     # The drift moves d by up to 15 ms in a 300 s window: take minima about a first line.
     trend = np.polyfit(e - ref, d, 1)
     detrended = d - np.polyval(trend, e - ref)
@@ -96,21 +132,26 @@ def fit_clock(
     def resid(p):
         return env_d - (p[0] + p[1] * x)
 
-    if env_e.size >= 2:
-        p0 = np.polyfit(x, env_d, 1) if env_e.size >= 3 else [env_d.mean(), 0.0]
-        sol = least_squares(resid, [p0[1], p0[0]], loss="soft_l1", f_scale=0.001)
+    if env_e.size >= 3:
+        slope0, icept0 = np.polyfit(x, env_d, 1)
+        sol = least_squares(resid, [icept0, slope0], loss="soft_l1", f_scale=0.001)
         a, b = sol.x
     else:
-        a, b = float(env_d[0]), 0.0
-    r = resid([a, b])
+        a, b = float(env_d.min()), 0.0
+    # Frames more than 10 ms below the window-minimum line are corrupt, not fast.
+    glitch = d - (a + b * (e - ref)) < -0.010
+    outliers += int(glitch.sum())
+    a, b = _lower_hull_line(e[~glitch] - ref, d[~glitch])
+    r = env_d - (a + b * x)
     rms = float(np.sqrt(np.mean(r**2)))
     latency = d - (a + b * (e - ref)) + min_latency_s
     cmap = ClockMap(offset_s=a - min_latency_s, drift=float(b), ref_gps_s=ref)
-    if rms > piecewise_above_s and env_e.size >= 4:
-        # Non-linear drift: follow the (lightly smoothed) envelope itself.
-        smooth = np.convolve(np.pad(env_d, 1, mode="edge"), np.ones(3) / 3, mode="valid")
-        knots_gps = env_e
-        cmap.knots_logger_s = knots_gps + smooth - min_latency_s
+    curve = _drift_curve(x, r, piecewise_above_s)
+    if curve is not None:
+        # Non-linear drift: the line plus a cubic through the window minima's residuals.
+        knots_gps = np.linspace(e.min(), e.max(), 200)
+        knots_logger = knots_gps + a + b * (knots_gps - ref) + curve(knots_gps - ref)
+        cmap.knots_logger_s = knots_logger - min_latency_s
         cmap.knots_gps_s = knots_gps
     cmap.stats = {
         "epochs": int(logger_s.size),

@@ -114,9 +114,13 @@ def _not_duplicate(t: np.ndarray, payload: np.ndarray) -> np.ndarray:
     return keep
 
 
-def _seq_gaps(seq: np.ndarray, t: np.ndarray, period_s: float) -> int:
-    """Cycles missing from a sequence counter (uint8, wraps), judged with the stamps."""
-    if seq.size < 2:
+def _seq_gaps(t: np.ndarray, period_s: float) -> int:
+    """Cycles missing between consecutive samples of a periodic stream, from the stamps.
+
+    The uint8 sequence counter wraps every 6.4 s (IMU), so the stamps, not the counter,
+    tell how many cycles a gap holds.
+    """
+    if t.size < 2:
         return 0
     steps = np.rint(np.diff(t) / period_s).astype(np.int64)
     return int(np.clip(steps - 1, 0, None).sum())
@@ -157,8 +161,7 @@ def imu_stream(msgs: dict, counters: StreamCounters) -> pd.DataFrame | None:
         "seq": r["seq"].astype(np.uint8),
         "status": (r["status"].to_numpy() | a["status"].to_numpy()).astype(np.uint8),
     })
-    counters.dropped["imu_seq_gap_cycles"] += _seq_gaps(out["seq"].to_numpy(),
-                                                       out["logger_time_s"].to_numpy(), 0.025)
+    counters.drop("imu_seq_gap_cycles", _seq_gaps(out["logger_time_s"].to_numpy(), 0.025))
     return out
 
 
@@ -178,8 +181,7 @@ def adp_streams(msgs: dict, counters: StreamCounters) -> tuple:
             "rh_pct": m["rh"], "seq": p["seq"].astype(np.uint8),
             "status": p["status"].astype(np.uint8),
         })
-        counters.dropped["adp_seq_gap_cycles"] += _seq_gaps(
-            adp["seq"].to_numpy(), adp["logger_time_s"].to_numpy(), 0.05)
+        counters.drop("adp_seq_gap_cycles", _seq_gaps(adp["logger_time_s"].to_numpy(), 0.05))
     acc = None
     if "ADP_ACCEL" in msgs:
         a = msgs["ADP_ACCEL"]
@@ -235,15 +237,15 @@ def gps_streams(msgs: dict, board: int, counters: StreamCounters) -> tuple:
             nav.loc[uk, dst] = m[src].to_numpy()[rows]
     missing_vel = int(nav["vn_ms"].isna().sum())
     counters.drop("epoch_without_velocity", missing_vel, p + "TIME")
-    phase = _phase_table(msgs, p, t_ep, epoch_gps, counters)
+    phase = _phase_table(msgs, p, t_ep, tm["tow_ms"].to_numpy(), epoch_gps, counters)
     return nav, phase
 
 
-def _phase_table(msgs, p, t_ep, epoch_gps, counters) -> pd.DataFrame | None:
+def _phase_table(msgs, p, t_ep, tow_ms, epoch_gps, counters) -> pd.DataFrame | None:
     """SV and PHASE frames joined per (epoch, PRN)."""
     if p + "PHASE" not in msgs:
         return None
-    tags = (np.rint(epoch_gps * 1000.0).astype(np.int64) // 200) & 0xFF
+    tags = (tow_ms.astype(np.int64) // 200) & 0xFF
     parts = {}
     for name in ("SV", "PHASE"):
         if p + name not in msgs:

@@ -1,0 +1,102 @@
+"""The BLF reader, stream assembly and clock alignment on a hand-made log."""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+
+from processing.bus.blf import read_blf, write_blf
+from processing.bus.codec import load_bus
+from processing.ingest.clock import fit_clock
+from processing.ingest.flights import ingest
+from processing.ingest.streams import CanFrames, build_streams
+from tests.busgen import WEEK, make_log
+
+
+@pytest.fixture(scope="module")
+def mini(tmp_path_factory):
+    log = make_log(60.0)
+    d = tmp_path_factory.mktemp("drive")
+    path = d / "04300200.BLF"
+    write_blf(path, log.logger_time_s, log.ids, log.payload)
+    return log, path
+
+
+def test_blf_matches_python_can_reader(mini):
+    """Same frames, same stamps (1 ns: the file's resolution) as python-can's own reader."""
+    log, path = mini
+    ours = read_blf(path)
+    ref = list(can.BLFReader(str(path)))
+    assert len(ours) == len(ref) == len(log.ids)
+    assert np.abs(ours.timestamp_s - np.array([m.timestamp for m in ref])).max() < 1e-6
+    assert (ours.arbitration_id == np.array([m.arbitration_id for m in ref])).all()
+    assert (ours.payload == np.array([list(m.data) for m in ref], np.uint8)).all()
+
+
+def test_reads_what_python_can_writes(tmp_path):
+    """A BLF written by python-can's BLFWriter (another tool's dump) reads frame for frame."""
+    log = make_log(5.0)
+    path = tmp_path / "other.blf"
+    with can.BLFWriter(str(path)) as w:
+        for t, i, p in zip(log.logger_time_s, log.ids, log.payload, strict=True):
+            w.on_message_received(can.Message(timestamp=t, arbitration_id=int(i), data=bytes(p),
+                                              is_extended_id=False))
+    ours = read_blf(path)
+    assert len(ours) == len(log.ids)
+    assert np.abs(ours.timestamp_s - log.logger_time_s).max() < 2e-6
+    assert (ours.payload == log.payload).all()
+
+
+def test_streams_decode_to_the_values_sent(mini):
+    """Every stream's decoded values equal what was encoded, within the field's step."""
+    log, path = mini
+    b = read_blf(path)
+    streams, counters = build_streams(CanFrames(b.timestamp_s, b.arbitration_id, b.dlc,
+                                                b.payload), load_bus())
+    assert sum(counters.dropped.values()) == 0
+    imu = streams["imu"]
+    assert len(imu) == len(log.values["IMU_RATE"])
+    assert np.allclose(imu["p_dps"], log.values["IMU_RATE"]["P"], atol=0.0025)
+    gps2 = streams["gps2"]
+    assert np.allclose(gps2["ve_ms"], -6.0, atol=5e-4)
+    ep = WEEK * 604800.0 + log.values["GPS2_TIME"]["tow_ms"].to_numpy() / 1000.0
+    assert np.allclose(gps2["epoch_gps_time_s"], ep)
+    ph = streams["gps1_phase"]
+    assert len(ph) == 2 * len(log.values["GPS1_TIME"])
+    assert set(ph["prn"]) == {5, 12}
+    assert np.allclose(ph["los_d"], -0.8, atol=1e-4)
+    assert np.allclose(streams["adp"]["q_pa"], 5000.0)
+    assert len(streams["cpm"]) == len(log.values["CPM_ATT"])
+
+
+def test_clock_map_puts_imu_frames_on_gps_time(mini):
+    """IMU stamps map to their GPS send times within 0.5 ms.
+
+    The hand-made GPS frames arrive 22 ms + U(0, 100) ms after their epoch (board 2 3 ms
+    later); the map assumes 22 ms for the fastest, so its only error is the envelope's
+    estimate of the minimum over 300 epochs per board (< 0.5 ms) and the drift fit.
+    """
+    log, path = mini
+    b = read_blf(path)
+    streams, _ = build_streams(CanFrames(b.timestamp_s, b.arbitration_id, b.dlc, b.payload),
+                               load_bus())
+    ep = np.concatenate([streams[g][["logger_time_s", "epoch_gps_time_s"]].to_numpy()
+                         for g in ("gps1", "gps2")])
+    cmap = fit_clock(ep[:, 0], ep[:, 1])
+    err = cmap.to_gps(streams["imu"]["logger_time_s"].to_numpy()) - \
+        log.values["IMU_RATE"]["gps_time_s"].to_numpy()
+    assert np.abs(err).max() < 5e-4
+    # Over 60 s the slope is known to about (envelope bias ~0.3 ms) / 30 s ~ 10 ppm.
+    assert cmap.stats["drift_ppm"] == pytest.approx(35.0, abs=12.0)
+
+
+def test_ingest_groups_one_flight_and_reports(mini):
+    log, path = mini
+    result = ingest(path.parent)
+    assert len(result.flights) == 1
+    fl = result.flights[0]
+    assert fl.flight_id.startswith("2026")
+    for name in ("imu", "gps1", "gps2", "gps1_phase", "gps2_phase", "adp", "adp_accel", "cpm"):
+        assert name in fl.streams and "gps_time_s" in fl.streams[name], name
+    assert fl.report["dropped"] == {}
