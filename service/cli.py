@@ -128,12 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args.verbose)
-    from processing.ingest.drive import InputError
-    from processing.simulation.run import SimulationError
+    from processing.errors import BadInput
 
     try:
         return args.func(args)
-    except (InputError, SimulationError, FileNotFoundError) as exc:
+    except (BadInput, FileNotFoundError) as exc:
         print(f"flightmet: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -28,6 +28,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from processing.errors import BadInput
+
 FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 FILE_HEADER_SIZE = 144
 OBJ_BASE = struct.Struct("<4sHHLL")
@@ -50,7 +52,7 @@ MAX_CONTAINER_BYTES = 128 * 1024
 _LOBJ = np.frombuffer(b"LOBJ", dtype=np.uint8)
 
 
-class BlfError(ValueError):
+class BlfError(BadInput):
     """The file is not a BLF file or its structure is broken beyond the good part."""
 
 

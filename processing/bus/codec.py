@@ -20,8 +20,10 @@ from pathlib import Path
 import cantools
 import numpy as np
 
+from processing.errors import BadInput
 
-class DbcError(ValueError):
+
+class DbcError(BadInput):
     """The DBC file cannot serve as a bus description for this reader."""
 
 

@@ -31,8 +31,10 @@ import numpy as np
 from scipy.optimize import least_squares, linprog
 from scipy.stats import f as f_dist
 
+from processing.errors import BadInput
 
-class ClockError(ValueError):
+
+class ClockError(BadInput):
     """Not enough GPS time to align the logger clock."""
 
 

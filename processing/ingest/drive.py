@@ -18,6 +18,8 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
+from processing.errors import BadInput
+
 #: python-can log formats read besides BLF (by extension, lower case).
 CAN_LOG_EXTENSIONS = {".blf", ".asc", ".trc", ".log", ".csv", ".mf4"}
 DIO_NAME = re.compile(r"^(\d{2})(\d{2})(\d{2})(\d{2})$")
@@ -26,7 +28,7 @@ SYSTEM_FOLDERS = {"system volume information", "$recycle.bin", ".trashes", ".spo
                   ".fseventsd", "__macosx"}
 
 
-class InputError(ValueError):
+class InputError(BadInput):
     """The upload cannot be read as a drive; the message names the file and the reason."""
 
 

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from processing.errors import BadInput
+
 TXT_COLUMNS = ["TIME", "LAT", "LON", "ALT", "TEMP", "RH", "PSTAT", "TAS", "U", "V", "W",
                "ROLL", "PITCH", "HDG", "VN", "VE", "VD"]
 TXT_UNITS = ["s", "lat-deg", "lon-deg", "m", "degC", "%", "hPa", "m/s", "m/s", "m/s", "m/s",
@@ -31,7 +33,7 @@ _FORMATS = ["%.2f", "%.7f", "%.7f", "%.1f", "%.2f", "%.1f", "%.2f", "%.2f", "%.2
             "%.2f", "%.2f", "%.2f", "%.2f", "%.2f", "%.2f", "%.2f"]
 
 
-class TxtFormatError(ValueError):
+class TxtFormatError(BadInput):
     """The file is not a DIO real-time table."""
 
 

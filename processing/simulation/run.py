@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 import tomli_w
 
+from processing.errors import BadInput
 from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S
 from processing.ingest.flights import gps_to_utc_datetime
 from processing.simulation.bus_writer import BusOptions, write_drive_flight, write_strays
@@ -28,7 +29,7 @@ from processing.simulation.sensors import simulate_sensors
 log = logging.getLogger(__name__)
 
 
-class SimulationError(ValueError):
+class SimulationError(BadInput):
     """A simulate request that cannot be carried out (unknown scenario, effect ...)."""
 
 
