@@ -100,3 +100,26 @@ def test_ingest_groups_one_flight_and_reports(mini):
     for name in ("imu", "gps1", "gps2", "gps1_phase", "gps2_phase", "adp", "adp_accel", "cpm"):
         assert name in fl.streams and "gps_time_s" in fl.streams[name], name
     assert fl.report["dropped"] == {}
+
+
+@pytest.mark.parametrize("ext,writer", [("asc", can.ASCWriter), ("log", can.CanutilsLogWriter),
+                                        ("trc", can.TRCWriter)])
+def test_other_python_can_formats_read_like_blf(tmp_path, ext, writer):
+    """ASC, candump and TRC logs of the same frames give the same streams as the BLF."""
+    log = make_log(20.0)
+    blf = tmp_path / "blf"
+    blf.mkdir()
+    write_blf(blf / "04300200.BLF", log.logger_time_s, log.ids, log.payload)
+    other = tmp_path / ext
+    other.mkdir()
+    w = writer(str(other / f"04300200.{ext}"))
+    for t, i, p in zip(log.logger_time_s, log.ids, log.payload, strict=True):
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=int(i), data=bytes(p),
+                                          is_extended_id=False, channel=0))
+    w.stop()
+    a = ingest(blf).flights[0]
+    b = ingest(other).flights[0]
+    assert a.report["rows"] == b.report["rows"]
+    # ASC and TRC keep 1 us / 0.1 ms of time: stamps agree to that, values exactly.
+    assert np.allclose(a.streams["imu"]["gps_time_s"], b.streams["imu"]["gps_time_s"], atol=2e-4)
+    assert (a.streams["imu"]["p_dps"].to_numpy() == b.streams["imu"]["p_dps"].to_numpy()).all()

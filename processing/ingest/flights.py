@@ -90,7 +90,8 @@ def read_can_log(f: DriveFile) -> tuple[CanFrames, dict]:
     n = len(msgs)
     payload = np.zeros((n, 8), np.uint8)
     for i, m in enumerate(msgs):
-        payload[i, : min(len(m.data), 8)] = bytes(m.data)[:8]
+        data = np.frombuffer(bytes(m.data)[:8], dtype=np.uint8)
+        payload[i, : data.size] = data
     frames = CanFrames(
         np.array([m.timestamp for m in msgs], dtype=float),
         np.array([m.arbitration_id for m in msgs], dtype=np.uint32),
