@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from processing.errors import BadInput
+
 LEVEL_COLUMNS: tuple[str, ...] = (
     "pressure_hpa",
     "height_m",
@@ -62,7 +64,7 @@ KELVIN = 273.15  # 0 degC in K
 KAPPA = 0.2857  # R_d / c_pd as used for potential temperature by the Wyoming tables
 
 
-class SoundingFormatError(ValueError):
+class SoundingFormatError(BadInput):
     """A sounding source that cannot be read: names the source, the line (1-based) and why."""
 
     def __init__(self, source: str, line: int | None, reason: str):
