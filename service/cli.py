@@ -55,6 +55,16 @@ def cmd_ingest(args) -> int:
     return 0
 
 
+def cmd_process(args) -> int:
+    from processing.pipeline import process
+    from processing.soundings import read_sounding
+
+    soundings = [s for path in args.sounding for s in read_sounding(path)]
+    for out in process(args.input, args.out, aircraft=args.aircraft, soundings=soundings):
+        print(out.folder)
+    return 0
+
+
 def summarise_flight(flight) -> dict:
     """A few figures of an ingested flight, for a person at a terminal."""
     r = flight.report
@@ -116,6 +126,13 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("input", nargs="+")
     i.add_argument("--out", required=True)
     i.set_defaults(func=cmd_ingest)
+
+    pr = sub.add_parser("process", help="run the processing chain; one folder per flight")
+    pr.add_argument("input", nargs="+")
+    pr.add_argument("--aircraft", required=True, help="aircraft.toml")
+    pr.add_argument("--out", required=True)
+    pr.add_argument("--sounding", action="append", default=[], help="radiosonde file(s)")
+    pr.set_defaults(func=cmd_process)
 
     d = sub.add_parser("demo", help="simulate a short flight and read it back")
     d.add_argument("--scenario", default="short")
