@@ -25,7 +25,6 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from processing.errors import BadInput
@@ -94,80 +93,6 @@ def unix_to_systemtime(ts: float) -> tuple[int, ...]:
     t = dt.datetime.fromtimestamp(round(ts, 3), tz=dt.UTC)
     return (t.year, t.month, t.isoweekday() % 7, t.day, t.hour, t.minute, t.second,
             t.microsecond // 1000)
-
-
-@numba.njit(cache=True)
-def _walk_objects(buf):  # pragma: no cover - compiled
-    """Offsets, types, header sizes and object sizes of the LOBJ stream in ``buf``.
-
-    Returns also the number of bytes skipped while resynchronising after garbage and the
-    number of trailing bytes that hold an incomplete object.
-    """
-    n = buf.shape[0]
-    cap = n // 32 + 16
-    offs = np.empty(cap, np.int64)
-    types = np.empty(cap, np.int32)
-    hsize = np.empty(cap, np.int32)
-    osize = np.empty(cap, np.int64)
-    count = 0
-    skipped = 0
-    pos = 0
-    tail = 0
-    while pos + 16 <= n:
-        found = -1
-        limit = min(pos + 8, n - 3)
-        for k in range(pos, limit):
-            if buf[k] == 76 and buf[k + 1] == 79 and buf[k + 2] == 66 and buf[k + 3] == 74:
-                found = k
-                break
-        if found < 0:
-            # Lost sync: scan for the next signature, counting what is passed over.
-            k = pos + 8
-            while k + 4 <= n:
-                if buf[k] == 76 and buf[k + 1] == 79 and buf[k + 2] == 66 and buf[k + 3] == 74:
-                    break
-                k += 1
-            if k + 4 > n:
-                skipped += n - pos
-                pos = n
-                break
-            skipped += k - pos
-            pos = k
-            continue
-        pos = found
-        if pos + 16 > n:
-            tail = n - pos
-            break
-        h = buf[pos + 4] | (buf[pos + 5] << 8)
-        size = (buf[pos + 8] | (buf[pos + 9] << 8) | (buf[pos + 10] << 16)
-                | (np.int64(buf[pos + 11]) << 24))
-        otype = buf[pos + 12] | (buf[pos + 13] << 8)
-        if size < 16 or h < 16 or h > size:
-            # Not a real object header: step past the signature and resync.
-            skipped += 4
-            pos += 4
-            continue
-        if pos + size > n:
-            tail = n - pos
-            break
-        if count == cap:
-            cap2 = cap * 2
-            offs2 = np.empty(cap2, np.int64)
-            types2 = np.empty(cap2, np.int32)
-            hsize2 = np.empty(cap2, np.int32)
-            osize2 = np.empty(cap2, np.int64)
-            offs2[:count] = offs[:count]
-            types2[:count] = types[:count]
-            hsize2[:count] = hsize[:count]
-            osize2[:count] = osize[:count]
-            offs, types, hsize, osize, cap = offs2, types2, hsize2, osize2, cap2
-        offs[count] = pos
-        types[count] = otype
-        hsize[count] = h
-        osize[count] = size
-        count += 1
-        pos += size
-    return offs[:count], types[:count], hsize[:count], osize[:count], skipped, tail
 
 
 def _gather(buf: np.ndarray, offs: np.ndarray, width: int) -> np.ndarray:
@@ -261,7 +186,12 @@ def read_blf(path: str | Path, data: bytes | None = None) -> BlfFrames:
     start = systemtime_to_unix(header[14:22])
     notes: dict = {"declared_objects": int(header[12])}
     stream = np.frombuffer(_read_containers(raw, name, notes), dtype=np.uint8)
-    offs, types, hsize, osize, skipped, tail = _walk_objects(stream)
+    fixed = _fixed_stride_frames(stream, start, notes)
+    if fixed is not None:
+        return fixed
+    from processing.bus.blf_walk import walk_objects
+
+    offs, types, hsize, osize, skipped, tail = walk_objects(stream)
     if skipped:
         notes["bytes_resynchronised"] = int(skipped)
         notes.setdefault("problems", []).append(
@@ -272,6 +202,55 @@ def read_blf(path: str | Path, data: bytes | None = None) -> BlfFrames:
     notes["object_types"] = counts
     notes["error_frames"] = counts.get(CAN_ERROR_EXT, 0)
     return _frames_from_objects(stream, offs, types, hsize, osize, start, notes)
+
+
+def _fixed_stride_frames(stream: np.ndarray, start: float, notes: dict) -> BlfFrames | None:
+    """Frames read through one numpy view when every object is a same-size CAN message.
+
+    Returns None when the stream is anything else (mixed types or sizes, padding, garbage);
+    the general walk then reads it.
+    """
+    if stream.size < 48 or bytes(stream[:4]) != b"LOBJ":
+        return None
+    hsize, hver = (int(x) for x in stream[4:8].view("<u2"))
+    size, otype = (int(x) for x in stream[8:16].view("<u4"))
+    if otype not in (CAN_MESSAGE, CAN_MESSAGE2) or size % 4 or size < hsize + 16 or hsize < 32:
+        return None
+    n = stream.size // size
+    tail = stream.size - n * size
+    dtype = np.dtype({
+        "names": ["sig", "hsize", "hver", "osize", "otype", "flags", "ts", "channel", "dlc",
+                  "id", "data"],
+        "formats": ["<u4", "<u2", "<u2", "<u4", "<u4", "<u4", "<u8", "<u2", "u1", "<u4",
+                    ("u1", (8,))],
+        "offsets": [0, 4, 6, 8, 12, 16, 24, hsize, hsize + 3, hsize + 4, hsize + 8],
+        "itemsize": size,
+    })
+    rec = np.frombuffer(stream, dtype=dtype, count=n)
+    if not ((rec["sig"] == 0x4A424F4C).all() and (rec["osize"] == size).all()
+            and (rec["otype"] == otype).all() and (rec["hsize"] == hsize).all()):
+        return None
+    if tail:
+        notes["incomplete_tail_bytes"] = int(tail)
+    notes["object_types"] = {otype: int(n)}
+    notes["error_frames"] = 0
+    factor = np.where(rec["flags"] == TIME_TEN_MICS, 1e-5, 1e-9)
+    dlc = np.minimum(rec["dlc"], 8).astype(np.uint8)
+    payload = rec["data"].copy()
+    short = dlc < 8
+    if short.any():
+        payload[np.arange(8)[None, :] >= dlc[:, None]] = 0
+    can_id = rec["id"]
+    return BlfFrames(
+        timestamp_s=rec["ts"] * factor + start,
+        arbitration_id=(can_id & 0x1FFFFFFF).astype(np.uint32),
+        is_extended=(can_id & CAN_MSG_EXT) != 0,
+        dlc=dlc,
+        payload=payload,
+        channel=rec["channel"].astype(np.uint16),
+        start_time_s=start,
+        notes=notes,
+    )
 
 
 def _frames_from_objects(stream, offs, types, hsize, osize, start, notes) -> BlfFrames:

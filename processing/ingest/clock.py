@@ -143,7 +143,11 @@ def fit_clock(
     # Frames more than 10 ms below the window-minimum line are corrupt, not fast.
     glitch = d - (a + b * (e - ref)) < -0.010
     outliers += int(glitch.sum())
-    a, b = _lower_hull_line(e[~glitch] - ref, d[~glitch])
+    # Only epochs near the floor can touch the hull: dropping the rest keeps the programme
+    # small without changing its answer (they are more than 5 ms above a line under them).
+    r0 = env_d - (a + b * x)
+    near = ~glitch & (d - (a + b * (e - ref)) < 0.005 + r0.max())
+    a, b = _lower_hull_line(e[near] - ref, d[near])
     r = env_d - (a + b * x)
     rms = float(np.sqrt(np.mean(r**2)))
     latency = d - (a + b * (e - ref)) + min_latency_s

@@ -72,18 +72,22 @@ class StreamCounters:
 def split_messages(frames: CanFrames, bus: BusSpec, counters: StreamCounters) -> dict:
     """Decoded tables per DBC message name (logger_time_s + physical signals)."""
     ids = frames.arbitration_id.astype(np.int64)
-    uniq, counts = np.unique(ids, return_counts=True)
+    by_id = np.argsort(ids, kind="stable")  # one sort; each message is then a slice
+    sorted_ids = ids[by_id]
+    uniq, first, counts = np.unique(sorted_ids, return_index=True, return_counts=True)
     counters.frames_per_id = {int(k): int(c) for k, c in zip(uniq, counts, strict=True)}
-    unknown = ~np.isin(ids, list(bus.by_id))
-    counters.drop("unknown_id", int(unknown.sum()))
+    counters.drop("unknown_id", int(sum(c for k, c in zip(uniq, counts, strict=True)
+                                        if int(k) not in bus.by_id)))
     out = {}
-    for frame_id, msg in bus.by_id.items():
-        sel = np.flatnonzero(ids == frame_id)
-        if sel.size == 0:
+    for frame_id, lo, cnt in zip(uniq, first, counts, strict=True):
+        msg = bus.by_id.get(int(frame_id))
+        if msg is None:
             continue
+        sel = by_id[lo:lo + cnt]
         bad_len = frames.dlc[sel] != msg.length
         counters.drop("bad_length", int(bad_len.sum()), msg.name)
-        sel = sel[~bad_len]
+        if bad_len.any():
+            sel = sel[~bad_len]
         t = frames.logger_time_s[sel]
         pl = frames.payload[sel]
         backwards = np.r_[False, np.diff(t) < 0]
@@ -93,7 +97,8 @@ def split_messages(frames: CanFrames, bus: BusSpec, counters: StreamCounters) ->
             t, pl = t[order], pl[order]
         keep = _not_duplicate(t, pl)
         counters.drop("duplicate", int((~keep).sum()), msg.name)
-        t, pl = t[keep], pl[keep]
+        if not keep.all():
+            t, pl = t[keep], pl[keep]
         table = pd.DataFrame(decode_message(msg, pl))
         table.insert(0, "logger_time_s", t)
         counters.decoded_per_message[msg.name] = len(table)
