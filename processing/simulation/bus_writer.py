@@ -30,8 +30,8 @@ OPEN_SPEED_MS = 20.0
 CLOSE_SPEED_MS = 5.0
 MAX_FILE_S = 3600.0
 DRIVE_KIB = 8 * 1024 * 1024
-#: Status columns whose bit 1 reports a saturated field.
-SATURATION_STATUS = {"IMU_RATE": "status", "IMU_ACCEL": "status", "ADP_PRESS": "status",
+#: Status columns whose bit 1 reports a saturated field (ADP_PRESS bit 1 is "heater on").
+SATURATION_STATUS = {"IMU_RATE": "status", "IMU_ACCEL": "status",
                      "ADP_ACCEL": "status"}
 
 

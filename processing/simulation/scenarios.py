@@ -1,0 +1,173 @@
+"""Named flight scenarios: seeded, reproducible truths for the simulator and the tests.
+
+``make_truth(name, seed)`` builds the flight plan of the scenario, draws the atmosphere and
+the runway heading from the seed, and flies the plan (``trajectory.fly``). Every flight
+starts with 90 s at rest on the runway (IMU alignment) and ends with 30 s at rest after the
+roll-out.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Callable
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+
+from processing import frames
+from processing.simulation.atmosphere import Atmosphere
+from processing.simulation.trajectory import FlightPlan, fly
+from processing.simulation.truth import Truth
+
+#: Runway near Hong Kong: latitude deg, longitude deg, ellipsoidal height m of the IMU.
+DEFAULT_ORIGIN = (22.31, 113.92, 10.0)
+#: Start of seed 0; seed k starts k days later at the same time of day.
+DEFAULT_START_UTC = datetime(2026, 4, 30, 2, 0, 0, tzinfo=UTC)
+GROUND_START_S = 90.0
+GROUND_END_S = 30.0
+LONG_DURATION_S = 4.0 * 3600.0
+
+SCENARIOS: dict[str, str] = {
+    "calibration": "about 25 min airborne: reciprocal legs with +-5 deg sideslip pairs, "
+    "360 deg orbits at 15/30/45 deg bank right then left, 70-100-70 m/s speed changes "
+    "at constant height, slant descent",
+    "sonde_descent": "climb to 3 km, level, slant descent at 5 m/s to landing "
+    "(radiosonde comparison)",
+    "turbulence_leg": "5 min level leg at 400 m in a strongly turbulent boundary layer",
+    "long": "4 h: repeated legs, sideslips, orbits and speed changes at four heights",
+    "short": "about 4 min airborne: take-off, one 30 deg right orbit, landing (fast tests)",
+}
+
+
+def default_start_gps_time_s(seed: int) -> float:
+    """Deterministic start time of a seed's flight, GPS seconds."""
+    start = DEFAULT_START_UTC + timedelta(days=int(seed))
+    return float(frames.utc_unix_to_gps_seconds(start.timestamp()))
+
+
+def make_truth(
+    name: str,
+    seed: int,
+    rate_hz: float = 100.0,
+    start_gps_time_s: float | None = None,
+    origin: tuple[float, float, float] | None = None,
+) -> Truth:
+    """Truth of scenario ``name`` (see SCENARIOS) for ``seed``, sampled at ``rate_hz``.
+
+    ``origin`` is (lat deg, lon deg, ellipsoidal height m) of the IMU on the runway.
+    """
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose from {sorted(SCENARIOS)}")
+    origin = DEFAULT_ORIGIN if origin is None else tuple(float(x) for x in origin)
+    start = default_start_gps_time_s(seed) if start_gps_time_s is None else float(start_gps_time_s)
+    lat0, lon0 = np.deg2rad(origin[0]), np.deg2rad(origin[1])
+    rng = np.random.default_rng([seed, 0])
+    plan = FlightPlan(
+        runway_heading_rad=float(rng.uniform(0.0, 2.0 * np.pi)),
+        gravity_ms2=float(frames.normal_gravity(lat0, origin[2])),
+    )
+    _BUILDERS[name](plan)
+    atm_kwargs = {"turbulence_sigma_bl_ms": 1.0} if name == "turbulence_leg" else {}
+    atm = Atmosphere(seed, lat_rad=lat0, **atm_kwargs)
+    table, extra = fly(
+        plan, atm, rate_hz=rate_hz, origin_rad=(lat0, lon0, origin[2]), start_gps_time_s=start
+    )
+    meta = {
+        "origin": origin,
+        "start_gps_time_s": start,
+        "bank_class_deg": extra["bank_class_deg"],
+        "runway_heading_deg": float(np.rad2deg(plan.runway_heading_rad)),
+        "segments": [dataclasses.asdict(s) for s in plan.segments],
+        "events": dict(plan.events),
+        "aircraft": dataclasses.asdict(plan.aircraft),
+        "description": SCENARIOS[name],
+    }
+    return Truth(table=table, rate_hz=rate_hz, scenario=name, seed=seed, atmosphere=atm, meta=meta)
+
+
+# ---------------------------------------------------------------------- plans
+def _legs_with_sideslips(plan: FlightPlan, leg_s: float) -> None:
+    """A leg with a +5/-5 deg sideslip pair, a 180 deg turn, and the reciprocal leg."""
+    for k in range(2):
+        plan.level(leg_s).sideslip(5.0).level(10.0).sideslip(-5.0).level(20.0)
+        if k == 0:
+            plan.turn(180.0)
+
+
+def _orbits(plan: FlightPlan, banks_deg=(15.0, 30.0, 45.0, -15.0, -30.0, -45.0)) -> None:
+    """360 deg orbits separated by short straight legs."""
+    for bank in banks_deg:
+        plan.orbit(bank).level(15.0)
+
+
+def _speed_changes(plan: FlightPlan, hold_s: float = 30.0) -> None:
+    """70 -> 100 -> 70 m/s at constant height."""
+    plan.speed_change(70.0, hold_s).speed_change(100.0, hold_s).speed_change(70.0, hold_s)
+
+
+def _calibration(plan: FlightPlan) -> None:
+    plan.ground(GROUND_START_S).takeoff(700.0, 5.0, 75.0)
+    plan.speed_change(90.0, 15.0)
+    _legs_with_sideslips(plan, 30.0)
+    plan.speed_change(80.0, 15.0)
+    _orbits(plan)
+    _speed_changes(plan)
+    plan.land(5.0, GROUND_END_S)
+
+
+def _sonde_descent(plan: FlightPlan) -> None:
+    plan.ground(GROUND_START_S).takeoff(3000.0, 5.0, 80.0)
+    plan.speed_change(90.0, 20.0).level(120.0)
+    plan.land(5.0, GROUND_END_S)
+
+
+def _turbulence_leg(plan: FlightPlan) -> None:
+    plan.ground(GROUND_START_S).takeoff(400.0, 5.0, 75.0)
+    plan.speed_change(90.0, 10.0).level(300.0)
+    plan.land(4.0, GROUND_END_S)
+
+
+def _short(plan: FlightPlan) -> None:
+    plan.ground(GROUND_START_S).takeoff(250.0, 5.0, 75.0)
+    plan.level(15.0).orbit(30.0).level(15.0)
+    plan.land(4.0, GROUND_END_S)
+
+
+def _long(plan: FlightPlan) -> None:
+    """Blocks of the calibration pattern at four heights until 4 h are filled."""
+    descent_rate = 4.0
+    plan.ground(GROUND_START_S).takeoff(600.0, 5.0, 75.0)
+    heights = (600.0, 1500.0, 2400.0, 3300.0)
+    k = 0
+    while True:
+        trial = copy.deepcopy(plan)
+        trial.climb_to(heights[k % len(heights)], 5.0).speed_change(90.0, 20.0)
+        _legs_with_sideslips(trial, 60.0)
+        trial.speed_change(80.0, 15.0)
+        _orbits(trial)
+        _speed_changes(trial)
+        trial.speed_change(90.0, 20.0).level(120.0)
+        if trial.t_s + _landing_duration_s(trial, descent_rate) > LONG_DURATION_S:
+            break
+        plan.__dict__.update(trial.__dict__)
+        k += 1
+    pad = LONG_DURATION_S - plan.t_s - _landing_duration_s(plan, descent_rate)
+    if pad > 0.0:
+        plan.level(pad)
+    plan.land(descent_rate, GROUND_END_S)
+
+
+def _landing_duration_s(plan: FlightPlan, descent_rate_ms: float) -> float:
+    """Time from the start of ``land`` to the end of the flight."""
+    a = plan.aircraft
+    return plan.height_agl_m / descent_rate_ms + a.climb_ramp_s + 2.0 + a.rollout_s + GROUND_END_S
+
+
+_BUILDERS: dict[str, Callable[[FlightPlan], None]] = {
+    "calibration": _calibration,
+    "sonde_descent": _sonde_descent,
+    "turbulence_leg": _turbulence_leg,
+    "long": _long,
+    "short": _short,
+}
