@@ -1,0 +1,212 @@
+"""The closed loop: run, diagnose, add the effect the data ask for, rerun, until nothing is left.
+
+The loop works on any :class:`Chain`: something that processes a flight under a
+configuration and returns its residual streams (and, when truth is known, the true errors of
+its products). Candidates come from an effect catalogue (:mod:`processing.diagnostics.catalogue`
+for the flightmet chain); each says which parameters it has, how to nudge them in a
+configuration and how to add the effect once it is found.
+
+Per iteration:
+
+1. every candidate not yet in the model is probed: one rerun per parameter with the
+   parameter nudged, giving its sensitivity through the whole chain;
+2. each is scored (:mod:`processing.diagnostics.score`); a candidate is significant when its
+   LM p-value is below ``alpha / (number of candidates)`` (Bonferroni: the chance of any false
+   alarm in an iteration stays under ``alpha``) and it explains at least ``min_explained`` of
+   the residual power;
+3. the significant candidate that explains most is added with its estimate, the chain is
+   rerun, and the before/after figures are recorded;
+4. the loop stops when no candidate is significant, and lists the streams whose tests still
+   fail as structure that no catalogued effect explains, with where it lives.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from processing.diagnostics.residual_tests import ResidualStream, stream_tests
+from processing.diagnostics.score import ScoreResult, confounding, score_test, sensitivity
+
+log = logging.getLogger(__name__)
+
+
+class Chain(Protocol):
+    """What the loop needs from a processing chain."""
+
+    def run(self, config: Any, changed: str | None = None) -> ChainRun:
+        """Process under ``config``; ``changed`` names the effect that differs from the last
+        run, so a chain may rerun only the stages it touches."""
+
+
+@dataclass
+class ChainRun:
+    """The outcome of one run: residual streams and, with truth, the true errors."""
+
+    streams: dict[str, ResidualStream]
+    true_error: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Candidate:
+    """An effect the loop can test and add."""
+
+    name: str
+    parameters: list[str]  # names with units, e.g. "ms"
+    eps: list[float]  # nudge per parameter, in the parameter's unit
+    streams: list[str]  # residual streams its signature lives in
+    signature: str  # one line: what it looks like in the residuals
+    nudge: Any  # (config, values: dict) -> config with the effect at these values
+    add: Any  # (config, estimate: dict) -> config with the effect in the model
+    in_model: Any  # (config) -> bool
+    switch: bool = False  # True: a model option (on/off), probed once with eps = 1
+
+
+def summarise(run: ChainRun) -> dict:
+    """Residual RMS, NIS and whiteness per stream, as the report shows them."""
+    out = {"innovation_rms": {}, "nis": {}, "whiteness_p": {}}
+    for name, st in run.streams.items():
+        t = stream_tests(st)
+        out["innovation_rms"][name] = {c: v["rms"] for c, v in t["components"].items()}
+        out["nis"][name] = t["nis"].get("mean_nis")
+        out["whiteness_p"][name] = {c: v["ljung_box"]["p_value"]
+                                    for c, v in t["components"].items()}
+    if run.true_error is not None:
+        out["true_error"] = run.true_error
+    return out
+
+
+def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
+          at: dict | None = None):
+    """Nudged runs of one candidate and its score (None if it has no usable signature).
+
+    ``at`` is the parameter point the current model has (zero for an absent effect).
+    """
+    nudged, eps = [], []
+    at = at or dict.fromkeys(cand.parameters, 0.0)
+    for pname, e in zip(cand.parameters, cand.eps, strict=True):
+        values = dict(at)
+        values[pname] = at[pname] + e
+        run = chain.run(cand.nudge(config, values), changed=cand.name)
+        nudged.append(run.streams)
+        eps.append(e)
+    chain.run(config, changed=cand.name)  # back to the current model's state
+    sens = sensitivity(base.streams, nudged, eps, cand.streams)
+    if sens.z0.size == 0 or not np.any(sens.g):
+        return None, sens
+    return score_test(cand.name, cand.parameters, sens), sens
+
+
+def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: int = 3):
+    """Gauss-Newton steps on the winner's parameters until the step is under 0.1 sigma.
+
+    The first estimate comes from sensitivities at zero; where the chain reacts
+    non-linearly (filters re-weighting, gates) a few steps about the estimate finish it.
+    """
+    estimate = dict(res.parameters)
+    trial = cand.nudge(config, estimate)
+    run = chain.run(trial, changed=cand.name)
+    if not cand.switch:
+        for _ in range(steps):
+            step, _ = probe(chain, trial, run, cand, at=estimate)
+            if step is None:
+                break
+            estimate = {k: estimate[k] + step.parameters[k] for k in estimate}
+            res.uncertainty = step.uncertainty
+            trial = cand.nudge(config, estimate)
+            run = chain.run(trial, changed=cand.name)
+            if all(abs(step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
+                   for k in estimate):
+                break
+    res.parameters = estimate
+    config = cand.add(config, estimate)
+    run = chain.run(config, changed=cand.name)
+    return config, run, res
+
+
+def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
+    """Streams whose residuals still fail a test, and where the failure lives."""
+    out = []
+    for name, st in run.streams.items():
+        t = stream_tests(st)
+        nis = t["nis"]
+        bad_nis = nis and nis["p_value"] < p_floor and nis["mean_nis"] > 1.5 * nis["expected"]
+        colored = [c for c, v in t["components"].items()
+                   if v["ljung_box"]["p_value"] < p_floor]
+        biased = [c for c, v in t["components"].items()
+                  if v["mean"] and v["mean"]["p_value"] < p_floor]
+        if not (bad_nis or colored or biased):
+            continue
+        where = t["by_manoeuvre"][0]["manoeuvre"] if t["by_manoeuvre"] else "whole record"
+        bands = []
+        for c, v in t["components"].items():
+            for b in v["bands"]:
+                if b["power_ratio"] > 2.0:
+                    bands.append(f"{c} {b['band_hz'][0]:.2g}-{b['band_hz'][1]:.2g} Hz")
+        desc = []
+        if bad_nis:
+            desc.append(f"NIS {nis['mean_nis']:.2f} for {nis['expected']:.0f} expected")
+        if colored:
+            desc.append(f"coloured ({', '.join(colored)})")
+        if biased:
+            desc.append(f"biased ({', '.join(biased)})")
+        out.append({"stream": name, "description": "; ".join(desc),
+                    "where": where + (f"; excess power in {', '.join(bands[:3])}" if bands else "")})
+    return out
+
+
+def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
+                min_explained: float = 0.005, max_iterations: int = 6) -> dict:
+    """Run the loop (see module docstring); returns the diagnosis document."""
+    run = chain.run(config)
+    iterations, tested_log = [], []
+    for it in range(max_iterations):
+        pending = [c for c in catalogue if not c.in_model(config)]
+        if not pending:
+            break
+        results: list[tuple[Candidate, ScoreResult, Any]] = []
+        for cand in pending:
+            res, sens = probe(chain, config, run, cand)
+            if res is not None:
+                results.append((cand, res, sens))
+        threshold = alpha / max(len(pending), 1)
+        ranked = sorted(results, key=lambda r: -r[1].explained_rss)
+        tested_log.append([{"effect": c.name, "statistic": r.statistic, "p_value": r.p_value,
+                            "explained_fraction": r.explained_fraction,
+                            "parameters": r.parameters} for c, r, _ in ranked])
+        significant = [(c, r, s) for c, r, s in ranked
+                       if r.p_value < threshold and r.explained_fraction >= min_explained]
+        log.info("diagnosis iteration", extra={
+            "iteration": it, "candidates": len(results),
+            "significant": [c.name for c, _, _ in significant]})
+        if not significant:
+            break
+        cand, res, sens = significant[0]
+        conf = [{"effect": c.name, **confounding(sens, s)} for c, _, s in significant[1:4]]
+        before = summarise(run)
+        config, run, res = refine(chain, config, cand, res)
+        iterations.append({
+            "effect": cand.name,
+            "signature": cand.signature,
+            "parameters": res.parameters,
+            "uncertainty": res.uncertainty,
+            "statistic": res.statistic,
+            "p_value": res.p_value,
+            "threshold": threshold,
+            "explained_fraction": res.explained_fraction,
+            "confounded_with": [c for c in conf if c["correlation"] > 0.7],
+            "before": before,
+            "after": summarise(run),
+            "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
+        })
+    return {
+        "iterations": iterations,
+        "tested": tested_log,
+        "unexplained": unexplained(run),
+        "final_model": getattr(config, "model", None),
+        "alpha": alpha,
+    }

@@ -1,0 +1,186 @@
+"""Score (Lagrange-multiplier) tests of candidate effects, propagated through the model.
+
+For a candidate effect with parameters theta (zero in the current model), the whole chain is
+rerun with each parameter nudged by ``eps``; the change of every residual stream, divided by
+``eps`` and by the residual's predicted std, is the sensitivity ``G`` of the normalised
+residuals ``z`` *after* the filters and fits have reacted: what the states absorb is already
+taken out, which regressing raw residuals on raw signals cannot do.
+
+With ``z(theta) ~ z0 + G theta``:
+
+* score ``s = -G' z0``; information ``I = G' G``;
+* Gauss-Newton estimate ``theta = I^-1 s`` and the residual power it explains
+  ``dRSS = s' I^-1 s`` (twice the log-likelihood gain);
+* the LM statistic uses a heteroscedasticity-and-autocorrelation-consistent (Newey-West)
+  variance of the score, ``V``, because residuals of smoothed processes are not white:
+  ``LM = s' V^-1 s ~ chi2(p)`` under "no such effect"; the estimate's covariance is the
+  sandwich ``I^-1 V I^-1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from processing.diagnostics.residual_tests import ResidualStream
+
+
+@dataclass
+class Sensitivity:
+    """Per-sample normalised residuals and their derivatives, stacked over streams."""
+
+    z0: np.ndarray  # (N,) normalised residuals of the current model
+    g: np.ndarray  # (N, p) d z / d theta
+    group: np.ndarray  # (N,) sample index for the autocorrelation of the score
+    manoeuvre: np.ndarray  # (N,) manoeuvre class of each sample ("" if unknown)
+    streams: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ScoreResult:
+    """The test of one candidate effect."""
+
+    effect: str
+    parameters: dict[str, float]
+    uncertainty: dict[str, float]
+    statistic: float
+    dof: int
+    p_value: float
+    explained_rss: float
+    total_rss: float
+    samples: int
+    streams: list[str]
+
+    @property
+    def explained_fraction(self) -> float:
+        return self.explained_rss / self.total_rss if self.total_rss > 0 else 0.0
+
+
+def _aligned(base: ResidualStream, other: ResidualStream):
+    """Row indices of the samples both runs have (filters may gate different epochs)."""
+    _, ib, io = np.intersect1d(np.round(base.time_s, 4), np.round(other.time_s, 4),
+                               assume_unique=False, return_indices=True)
+    return ib, io
+
+
+def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, ResidualStream]],
+                eps: list[float], streams: list[str]) -> Sensitivity:
+    """Stack d z / d theta_j over the named streams (one nudged run per parameter)."""
+    z_parts, g_parts, grp, man, used = [], [], [], [], []
+    offset = 0
+    for name in streams:
+        if name not in base:
+            continue
+        b = base[name]
+        ok = b.valid()
+        idx = np.flatnonzero(ok)
+        cols = []
+        for run, e in zip(nudged, eps, strict=True):
+            o = run.get(name)
+            col = np.full((b.values.shape[0], b.values.shape[1]), np.nan)
+            if o is not None:
+                ib, io = _aligned(b, o)
+                col[ib] = (o.values[io] - b.values[ib]) / (b.std[ib] * e)
+            cols.append(col)
+        g = np.stack(cols, axis=-1)  # (N, K, p)
+        keep = idx[np.all(np.isfinite(g[idx]), axis=(1, 2))]
+        if keep.size == 0:
+            continue
+        k = b.values.shape[1]
+        z_parts.append((b.values[keep] / b.std[keep]).reshape(-1))
+        g_parts.append(g[keep].reshape(-1, len(eps)))
+        grp.append(np.repeat(offset + np.arange(keep.size), k))
+        m = (b.context["manoeuvre"].to_numpy()[keep] if b.context is not None
+             and "manoeuvre" in b.context else np.full(keep.size, "", dtype=object))
+        man.append(np.repeat(m, k))
+        offset += keep.size + 1000  # keep streams apart in the autocorrelation
+        used.append(name)
+    if not z_parts:
+        return Sensitivity(np.zeros(0), np.zeros((0, len(eps))), np.zeros(0, int),
+                           np.zeros(0, object), [])
+    return Sensitivity(np.concatenate(z_parts), np.concatenate(g_parts), np.concatenate(grp),
+                       np.concatenate(man), used)
+
+
+def newey_west(u: np.ndarray, group: np.ndarray, lags: int) -> np.ndarray:
+    """HAC covariance of the sum of per-sample score vectors ``u`` (N, p) over ``group``."""
+    order = np.argsort(group, kind="stable")
+    u = u[order]
+    g = group[order]
+    # Sum the components of one sample first: their autocorrelation is across samples.
+    uniq, start = np.unique(g, return_index=True)
+    per = np.add.reduceat(u, start, axis=0)
+    v = per.T @ per
+    for lag in range(1, lags + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        a, b = per[lag:], per[:-lag]
+        same = (uniq[lag:] - uniq[:-lag]) == lag  # only neighbours within one stream
+        if not same.any():
+            continue
+        c = (a[same].T @ b[same])
+        v += w * (c + c.T)
+    return v
+
+
+def score_test(effect: str, names: list[str], sens: Sensitivity, hac_lags: int = 25
+               ) -> ScoreResult:
+    """LM test, estimate and explained residual of one candidate (see module docstring)."""
+    z, g = sens.z0, sens.g
+    p = g.shape[1]
+    if z.size <= p:
+        return ScoreResult(effect, dict.fromkeys(names, float("nan")),
+                           dict.fromkeys(names, float("nan")), 0.0, p, 1.0, 0.0,
+                           float(np.sum(z**2)), int(z.size), sens.streams)
+    s = -g.T @ z
+    info = g.T @ g
+    info_inv = np.linalg.pinv(info)
+    theta = info_inv @ s
+    u = -g * z[:, None]
+    v = newey_west(u, sens.group, hac_lags)
+    v_inv = np.linalg.pinv(v)
+    lm = float(s @ v_inv @ s)
+    cov = info_inv @ v @ info_inv
+    return ScoreResult(
+        effect=effect,
+        parameters={n: float(t) for n, t in zip(names, theta, strict=True)},
+        uncertainty={n: float(np.sqrt(max(c, 0.0))) for n, c in
+                     zip(names, np.diag(cov), strict=True)},
+        statistic=lm,
+        dof=p,
+        p_value=float(stats.chi2.sf(lm, p)),
+        explained_rss=float(s @ info_inv @ s),
+        total_rss=float(np.sum(z**2)),
+        samples=int(z.size),
+        streams=sens.streams,
+    )
+
+
+def confounding(a: Sensitivity, b: Sensitivity) -> dict:
+    """How far two candidates' signatures coincide, overall and per manoeuvre class.
+
+    The largest canonical correlation between the two sensitivity spaces: near 1, the data
+    cannot tell them apart; the classes where it is lowest are the manoeuvres that separate
+    them.
+    """
+    n = min(len(a.z0), len(b.z0))
+    if n == 0 or len(a.z0) != len(b.z0):
+        return {"correlation": float("nan"), "separating_manoeuvres": []}
+
+    def canon(ga, gb):
+        qa, _ = np.linalg.qr(ga)
+        qb, _ = np.linalg.qr(gb)
+        sv = np.linalg.svd(qa.T @ qb, compute_uv=False)
+        return float(sv.max()) if sv.size else float("nan")
+
+    overall = canon(a.g, b.g)
+    per = []
+    for m in np.unique(a.manoeuvre):
+        sel = a.manoeuvre == m
+        if sel.sum() > 3 * (a.g.shape[1] + b.g.shape[1]):
+            info = float(np.sum(a.g[sel] ** 2) + np.sum(b.g[sel] ** 2))
+            per.append({"manoeuvre": str(m), "correlation": canon(a.g[sel], b.g[sel]),
+                        "information": info})
+    per.sort(key=lambda d: (d["correlation"], -d["information"]))
+    return {"correlation": overall, "separating_manoeuvres": per[:3]}

@@ -1,0 +1,157 @@
+"""The closed-loop machinery on a small filter whose truth is known exactly.
+
+The toy: a velocity integrated from a measured acceleration (with a bias the filter
+estimates as a state) corrected by a lagged, noisy velocity measurement at 5 Hz. Effects:
+a measurement lag (signature ~ acceleration) and an acceleration scale error (signature ~
+the integral of acceleration). The filter's bias state absorbs part of either signature,
+which is why sensitivities are taken through the filter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pytest
+
+from processing.diagnostics.loop import Candidate, ChainRun, closed_loop
+from processing.diagnostics.residual_tests import ResidualStream, ljung_box, stream_tests
+
+RATE = 40.0
+EPOCH = 8  # IMU samples per measurement (5 Hz)
+
+
+@dataclass
+class ToyConfig:
+    model: dict = field(default_factory=dict)
+
+
+def toy_data(seed: int, lag_s: float, scale: float, minutes: float = 8.0):
+    rng = np.random.default_rng(seed)
+    n = int(minutes * 60 * RATE)
+    t = np.arange(n) / RATE
+    # Manoeuvres: accelerations of +-2 m/s^2 lasting a few seconds, smoothly.
+    acc = np.zeros(n)
+    for start in rng.uniform(10, t[-1] - 20, 30):
+        acc += 2.0 * rng.choice([-1, 1]) * np.exp(-0.5 * ((t - start) / 2.0) ** 2)
+    vel = 100.0 + np.cumsum(acc) / RATE
+    meas_acc = acc * (1.0 + scale) + 0.02 + rng.normal(0, 0.05, n)
+    k = np.arange(0, n, EPOCH)
+    gps = np.interp(t[k] - lag_s, t, vel) + rng.normal(0, 0.03, k.size)
+    return t, meas_acc, k, gps, vel
+
+
+class ToyChain:
+    def __init__(self, data):
+        self.data = data
+
+    def run(self, config, changed=None):
+        t, acc, k, gps, vel_true = self.data
+        lag = config.model.get("lag", {}).get("ms", 0.0) / 1000.0 if isinstance(
+            config.model.get("lag"), dict) else 0.0
+        scale = config.model.get("scale", {}).get("ppt", 0.0) / 1000.0 if isinstance(
+            config.model.get("scale"), dict) else 0.0
+        a = acc / (1.0 + scale)
+        x = np.array([100.0, 0.0])  # velocity, accel bias
+        p = np.diag([1.0, 0.01])
+        q = np.diag([(0.05 / RATE) ** 2, 1e-10])  # the true acceleration noise and a steady bias
+        r = 0.03**2
+        innov, std, times, est = [], [], [], np.zeros(t.size)
+        j = 0
+        for i in range(t.size):
+            if i:
+                dt = 1.0 / RATE
+                x = np.array([x[0] + (a[i] - x[1]) * dt, x[1]])
+                f = np.array([[1.0, -dt], [0.0, 1.0]])
+                p = f @ p @ f.T + q
+            est[i] = x[0]
+            if j < k.size and k[j] == i:
+                h = np.array([1.0, 0.0])
+                pred = x[0] - (a[i] - x[1]) * lag
+                nu = gps[j] - pred
+                s = h @ p @ h + r
+                kg = p @ h / s
+                x = x + kg * nu
+                p = p - np.outer(kg, h) @ p
+                innov.append(nu)
+                std.append(np.sqrt(s))
+                times.append(t[i])
+                j += 1
+        stream = ResidualStream("velocity", np.array(times), np.array(innov)[:, None],
+                                np.array(std)[:, None], ["v"], rate_hz=5.0)
+        err = float(np.sqrt(np.mean((est[400:] - vel_true[400:]) ** 2)))
+        return ChainRun({"velocity": stream}, true_error={"velocity_rms": err})
+
+
+def _fixed(name, unit):
+    def nudge(cfg, values):
+        model = dict(cfg.model)
+        model[name] = {unit: values[unit]}
+        return replace(cfg, model=model)
+
+    return nudge
+
+
+def toy_catalogue():
+    return [
+        Candidate("lag", ["ms"], [10.0], ["velocity"], "innovation ~ acceleration",
+                  _fixed("lag", "ms"), _fixed("lag", "ms"), lambda c: "lag" in c.model),
+        Candidate("scale", ["ppt"], [5.0], ["velocity"], "innovation ~ integral of accel",
+                  _fixed("scale", "ppt"), _fixed("scale", "ppt"),
+                  lambda c: "scale" in c.model),
+    ]
+
+
+def test_ljung_box_flags_coloured_noise_not_white():
+    rng = np.random.default_rng(0)
+    white = rng.normal(size=4000)
+    coloured = np.convolve(white, np.ones(5) / 5, mode="same")
+    assert ljung_box(white)[1] > 1e-3
+    assert ljung_box(coloured)[1] < 1e-10
+
+
+@pytest.mark.parametrize("seed,lag_ms", [(1, 70.0), (2, 45.0), (3, 110.0)])
+def test_loop_finds_an_undeclared_lag_and_the_error_falls(seed, lag_ms):
+    """The lag is named first and estimated within 4 of its reported standard errors
+    (+1 ms for the first-order lag model), and the true error falls."""
+    chain = ToyChain(toy_data(seed, lag_ms / 1000.0, 0.0))
+    d = closed_loop(chain, ToyConfig(), toy_catalogue(), alpha=0.01)
+    assert d["iterations"], d["tested"]
+    first = d["iterations"][0]
+    assert first["effect"] == "lag"
+    sigma = first["uncertainty"]["ms"]
+    assert 0.3 < sigma < 5.0
+    assert first["parameters"]["ms"] == pytest.approx(lag_ms, abs=4 * sigma + 1.0)
+    assert first["after"]["true_error"]["velocity_rms"] < first["before"]["true_error"][
+        "velocity_rms"]
+    assert [it["effect"] for it in d["iterations"]] == ["lag"]
+
+
+def test_loop_finds_two_effects_in_order():
+    chain = ToyChain(toy_data(5, 0.08, 0.02))
+    d = closed_loop(chain, ToyConfig(), toy_catalogue(), alpha=0.01)
+    names = [it["effect"] for it in d["iterations"]]
+    assert sorted(names) == ["lag", "scale"]
+    est = {it["effect"]: it["parameters"] for it in d["iterations"]}
+    unc = {it["effect"]: it["uncertainty"] for it in d["iterations"]}
+    assert est["lag"]["ms"] == pytest.approx(80.0, abs=4 * unc["lag"]["ms"] + 1.0)
+    assert est["scale"]["ppt"] == pytest.approx(20.0, abs=4 * unc["scale"]["ppt"] + 0.5)
+
+
+def test_false_alarm_rate_on_clean_data_stays_within_alpha():
+    """Clean toy flights over 30 seeds at alpha = 0.05: at most 5 false alarms (the
+    binomial 99.5 % bound for 30 trials at p = 0.05 is 5)."""
+    alarms = 0
+    for seed in range(100, 130):
+        chain = ToyChain(toy_data(seed, 0.0, 0.0, minutes=4.0))
+        d = closed_loop(chain, ToyConfig(), toy_catalogue(), alpha=0.05, max_iterations=1)
+        alarms += bool(d["iterations"])
+    assert alarms <= 5
+
+
+def stream_tests_tests_report_nis_and_whiteness():
+    chain = ToyChain(toy_data(9, 0.1, 0.0))
+    run = chain.run(ToyConfig())
+    t = stream_tests(run.streams["velocity"])
+    assert t["nis"]["mean_nis"] > 1.0
+    assert t["components"]["v"]["ljung_box"]["p_value"] < 1e-3
