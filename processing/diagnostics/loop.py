@@ -154,8 +154,8 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
             desc.append(f"coloured ({', '.join(colored)})")
         if biased:
             desc.append(f"biased ({', '.join(biased)})")
-        out.append({"stream": name, "description": "; ".join(desc),
-                    "where": where + (f"; excess power in {', '.join(bands[:3])}" if bands else "")})
+        extra = f"; excess power in {', '.join(bands[:3])}" if bands else ""
+        out.append({"stream": name, "description": "; ".join(desc), "where": where + extra})
     return out
 
 

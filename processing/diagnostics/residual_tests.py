@@ -87,7 +87,8 @@ def mean_test(z: np.ndarray) -> dict:
     mean = float(np.mean(z))
     se = float(np.std(z) / np.sqrt(neff)) if neff > 0 else float("nan")
     t = mean / se if se > 0 else 0.0
-    return {"mean": mean, "std_error": se, "n_eff": neff, "p_value": float(2 * stats.norm.sf(abs(t)))}
+    return {"mean": mean, "std_error": se, "n_eff": neff,
+            "p_value": float(2 * stats.norm.sf(abs(t)))}
 
 
 def nis_test(z: np.ndarray) -> dict:
