@@ -116,22 +116,31 @@ def _coning_errors(rate_hz: float) -> tuple[float, float]:
     g_n = frames.gravity_ned(LAT, 10.0)
 
     def c_nb(tt):
-        q = np.stack([np.full_like(tt, c), np.zeros_like(tt), s * np.cos(om * tt),
-                      s * np.sin(om * tt)], -1)
+        q = np.stack(
+            [np.full_like(tt, c), np.zeros_like(tt), s * np.cos(om * tt), s * np.sin(om * tt)], -1
+        )
         ang = (np.linalg.norm(w_ie) * tt)[:, None, None]
         c_ni = np.eye(3) - np.sin(ang) * k + (1.0 - np.cos(ang)) * (k @ k)  # Rodrigues
         return c_ni @ strapdown.quaternion_to_dcm(q)
 
     def gyro_at(tt):
-        return np.stack([np.full_like(tt, -2 * s * s * om), -om * np.sin(b) * np.sin(om * tt),
-                         om * np.sin(b) * np.cos(om * tt)], -1)
+        return np.stack(
+            [
+                np.full_like(tt, -2 * s * s * om),
+                -om * np.sin(b) * np.sin(om * tt),
+                om * np.sin(b) * np.cos(om * tt),
+            ],
+            -1,
+        )
 
     def accel_at(tt):
         return -np.einsum("nji,j->ni", c_nb(tt), g_n)
 
     t = np.arange(0.0, 60.0 + 1e-9, 1.0 / rate_hz)
     out = strapdown.integrate(
-        t, _interval_means(gyro_at, t), _interval_means(accel_at, t),
+        t,
+        _interval_means(gyro_at, t),
+        _interval_means(accel_at, t),
         _stationary_init(c_nb(np.zeros(1))[0]),
     )
     att = float(_attitude_error_rad(c_nb(t), out["c_nb"]).max())

@@ -117,11 +117,14 @@ def _quat_rotate(q, v):
     """C(q) v: a body vector resolved in NED by the unit quaternion q_nb."""
     w, x, y, z = q
     return (
-        (w * w + x * x - y * y - z * z) * v[0] + 2.0 * (x * y - w * z) * v[1]
+        (w * w + x * x - y * y - z * z) * v[0]
+        + 2.0 * (x * y - w * z) * v[1]
         + 2.0 * (x * z + w * y) * v[2],
-        2.0 * (x * y + w * z) * v[0] + (w * w - x * x + y * y - z * z) * v[1]
+        2.0 * (x * y + w * z) * v[0]
+        + (w * w - x * x + y * y - z * z) * v[1]
         + 2.0 * (y * z - w * x) * v[2],
-        2.0 * (x * z - w * y) * v[0] + 2.0 * (y * z + w * x) * v[1]
+        2.0 * (x * z - w * y) * v[0]
+        + 2.0 * (y * z + w * x) * v[1]
         + (w * w - x * x - y * y + z * z) * v[2],
     )
 
@@ -186,20 +189,44 @@ def dcm_to_quaternion(c_nb: np.ndarray) -> np.ndarray:
     i = int(np.argmax(cand))
     if i == 0:
         w = 0.5 * np.sqrt(1.0 + tr)
-        q = np.array([w, (c[2, 1] - c[1, 2]) / (4 * w), (c[0, 2] - c[2, 0]) / (4 * w),
-                      (c[1, 0] - c[0, 1]) / (4 * w)])
+        q = np.array(
+            [
+                w,
+                (c[2, 1] - c[1, 2]) / (4 * w),
+                (c[0, 2] - c[2, 0]) / (4 * w),
+                (c[1, 0] - c[0, 1]) / (4 * w),
+            ]
+        )
     elif i == 1:
         x = 0.5 * np.sqrt(1.0 + 2 * c[0, 0] - tr)
-        q = np.array([(c[2, 1] - c[1, 2]) / (4 * x), x, (c[0, 1] + c[1, 0]) / (4 * x),
-                      (c[0, 2] + c[2, 0]) / (4 * x)])
+        q = np.array(
+            [
+                (c[2, 1] - c[1, 2]) / (4 * x),
+                x,
+                (c[0, 1] + c[1, 0]) / (4 * x),
+                (c[0, 2] + c[2, 0]) / (4 * x),
+            ]
+        )
     elif i == 2:
         y = 0.5 * np.sqrt(1.0 + 2 * c[1, 1] - tr)
-        q = np.array([(c[0, 2] - c[2, 0]) / (4 * y), (c[0, 1] + c[1, 0]) / (4 * y), y,
-                      (c[1, 2] + c[2, 1]) / (4 * y)])
+        q = np.array(
+            [
+                (c[0, 2] - c[2, 0]) / (4 * y),
+                (c[0, 1] + c[1, 0]) / (4 * y),
+                y,
+                (c[1, 2] + c[2, 1]) / (4 * y),
+            ]
+        )
     else:
         z = 0.5 * np.sqrt(1.0 + 2 * c[2, 2] - tr)
-        q = np.array([(c[1, 0] - c[0, 1]) / (4 * z), (c[0, 2] + c[2, 0]) / (4 * z),
-                      (c[1, 2] + c[2, 1]) / (4 * z), z])
+        q = np.array(
+            [
+                (c[1, 0] - c[0, 1]) / (4 * z),
+                (c[0, 2] + c[2, 0]) / (4 * z),
+                (c[1, 2] + c[2, 1]) / (4 * z),
+                z,
+            ]
+        )
     q = q if q[0] >= 0 else -q
     return q / np.linalg.norm(q)
 
@@ -240,15 +267,30 @@ def integrate(t_s, gyro_rads, accel_ms2, init: dict) -> dict:
     v = np.empty((n, 3))
     q = np.empty((n, 4))
     _kernel(
-        t, gyro, accel,
-        float(init["lat_rad"]), float(init["lon_rad"]), float(init["height_m"]),
+        t,
+        gyro,
+        accel,
+        float(init["lat_rad"]),
+        float(init["lon_rad"]),
+        float(init["height_m"]),
         np.asarray(init["v_ned"], dtype=float).reshape(3),
         dcm_to_quaternion(init["c_nb"]),
-        lat, lon, h, v, q,
+        lat,
+        lon,
+        h,
+        v,
+        q,
     )
     c_nb = quaternion_to_dcm(q)
     roll, pitch, heading = frames.dcm_to_euler(c_nb)
     return {
-        "lat_rad": lat, "lon_rad": lon, "height_m": h, "v_ned": v, "q_nb": q, "c_nb": c_nb,
-        "roll_rad": roll, "pitch_rad": pitch, "heading_rad": heading,
+        "lat_rad": lat,
+        "lon_rad": lon,
+        "height_m": h,
+        "v_ned": v,
+        "q_nb": q,
+        "c_nb": c_nb,
+        "roll_rad": roll,
+        "pitch_rad": pitch,
+        "heading_rad": heading,
     }

@@ -70,10 +70,13 @@ def _sounding(truth, out: Path, flight_id: str) -> Path | None:
     lat0, lon0, elev = truth.meta["origin"]
     t0 = truth.table["gps_time_s"].iloc[0]
     launch_unix = np.round((t0 + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S) / 43200.0) * 43200.0
-    sounding = Sounding.from_profile(
-        profile, station_id="45004", station_name="FLIGHTMET SIMULATED SONDE",
-        lat_deg=lat0 + 0.03, lon_deg=lon0 + 0.25, elevation_m=elev,
-        launch_time=pd.Timestamp(launch_unix, unit="s", tz="UTC"),
+    launch = pd.Timestamp(launch_unix, unit="s", tz="UTC")
+    sounding = Sounding(
+        station_id="45004", station_name="FLIGHTMET SIMULATED SONDE",
+        lat_deg=lat0 + 0.03, lon_deg=lon0 + 0.25, elevation_m=elev, launch_time=launch,
+        nominal_time=launch, source_format="simulated", source_name=flight_id,
+        levels=profile[["pressure_hpa", "height_m", "temperature_c", "dewpoint_c", "rh_pct",
+                        "wind_dir_deg", "wind_speed_ms"]].copy(),
     )
     path = out / "soundings" / f"{flight_id}_TEXTLIST.html"
     path.parent.mkdir(parents=True, exist_ok=True)

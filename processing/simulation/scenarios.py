@@ -134,6 +134,16 @@ def _short(plan: FlightPlan) -> None:
     plan.land(4.0, GROUND_END_S)
 
 
+def _long_block(plan: FlightPlan, height_agl_m: float) -> None:
+    """The calibration pattern at one height."""
+    plan.climb_to(height_agl_m, 5.0).speed_change(90.0, 20.0)
+    _legs_with_sideslips(plan, 60.0)
+    plan.speed_change(80.0, 15.0)
+    _orbits(plan)
+    _speed_changes(plan)
+    plan.speed_change(90.0, 20.0).level(120.0)
+
+
 def _long(plan: FlightPlan) -> None:
     """Blocks of the calibration pattern at four heights until 4 h are filled."""
     descent_rate = 4.0
@@ -142,15 +152,10 @@ def _long(plan: FlightPlan) -> None:
     k = 0
     while True:
         trial = copy.deepcopy(plan)
-        trial.climb_to(heights[k % len(heights)], 5.0).speed_change(90.0, 20.0)
-        _legs_with_sideslips(trial, 60.0)
-        trial.speed_change(80.0, 15.0)
-        _orbits(trial)
-        _speed_changes(trial)
-        trial.speed_change(90.0, 20.0).level(120.0)
+        _long_block(trial, heights[k % len(heights)])
         if trial.t_s + _landing_duration_s(trial, descent_rate) > LONG_DURATION_S:
             break
-        plan.__dict__.update(trial.__dict__)
+        _long_block(plan, heights[k % len(heights)])
         k += 1
     pad = LONG_DURATION_S - plan.t_s - _landing_duration_s(plan, descent_rate)
     if pad > 0.0:
@@ -159,9 +164,10 @@ def _long(plan: FlightPlan) -> None:
 
 
 def _landing_duration_s(plan: FlightPlan, descent_rate_ms: float) -> float:
-    """Time from the start of ``land`` to the end of the flight."""
-    a = plan.aircraft
-    return plan.height_agl_m / descent_rate_ms + a.climb_ramp_s + 2.0 + a.rollout_s + GROUND_END_S
+    """Time from the start of ``land`` to the end of the flight (planned on a copy)."""
+    trial = copy.deepcopy(plan)
+    trial.land(descent_rate_ms, GROUND_END_S)
+    return trial.t_s - plan.t_s
 
 
 _BUILDERS: dict[str, Callable[[FlightPlan], None]] = {

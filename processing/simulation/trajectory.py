@@ -20,15 +20,21 @@ the truth table of :data:`processing.simulation.truth.TRUTH_COLUMNS`:
 2. earth-relative velocity = air-relative velocity + (mean wind + the aircraft's low-passed
    response to horizontal gusts), so the ground track differs from the air track;
 3. attitude C_nb = C_n,wind(bank, path angle, track) C_wind,body(alpha, beta), with
-   alpha = alpha0 + k n / V^2 and small gust-driven roll/pitch/yaw perturbations;
+   alpha = alpha0 + k n / V^2 and small gust-driven roll/pitch/yaw perturbations; so
+   pitch ~ path angle + alpha and heading ~ air track - beta (positive beta = air from
+   starboard = nose left of the air track) to first order in the angles;
 4. quintic interpolating splines of (v_n, v_e, h) and of the Euler angles give exact
    derivatives: d(v_n)/dt, v_d = -dh/dt, Euler rates and accelerations; from them
    w_nb, d(w_nb)/dt, the gyro rate w_ib = w_nb + C_bn (w_ie + w_en) and the specific force
    f_b = C_bn (dv_n/dt + (2 w_ie + w_en) x v_n - g_n), so a perfect IMU integrated on the
    rotating WGS-84 earth reproduces the attitude and velocity;
-5. air-relative velocity v_n - wind_n in body axes gives tas, alpha, beta; the atmosphere
-   gives pressure, temperature and humidity at the aircraft; the wing-tip flexure is a
-   second-order system driven by the load-factor change.
+5. air-relative velocity v_n - wind_n in body axes gives tas, alpha, beta (on the runway
+   they describe the wind over the parked aircraft, beyond +-90 deg in a tailwind); the
+   atmosphere gives pressure, temperature and humidity at the aircraft; the wing-tip
+   flexure is a second-order system driven by the load-factor change.
+
+The aircraft's responses to the gusts (heave, drift, attitude wobble) use the gust
+intensity at the commanded height; the wind columns use the flown height.
 """
 
 from __future__ import annotations
@@ -62,7 +68,18 @@ class AircraftModel:
     ground_pitch_rad: float = float(np.deg2rad(0.5))
     min_flight_speed_ms: float = 30.0
     takeoff_roll_s: float = 32.0
+    #: rotation to the flying attitude starts this long before lift-off and takes rotation_s
+    rotation_lead_s: float = 3.0
+    rotation_s: float = 4.0
+    #: the wind drift builds up after lift-off and is removed (de-crab) before touchdown
+    liftoff_drift_s: float = 10.0
+    decrab_s: float = 12.0
+    derotation_delay_s: float = 0.5
+    brake_delay_s: float = 2.0
     rollout_s: float = 35.0
+    #: labels: the first seconds after lift-off are "takeoff", the last before it "landing"
+    initial_climb_label_s: float = 20.0
+    final_approach_label_s: float = 30.0
     climb_ramp_s: float = 8.0
     sideslip_ramp_s: float = 4.0
     max_speed_ramp_accel_ms2: float = 0.8
@@ -72,9 +89,12 @@ class AircraftModel:
     gust_penetration_hz: float = 3.0
     altitude_hold_time_constant_s: float = 10.0
     horizontal_response_time_constant_s: float = 3.0
+    #: dihedral effect: roll per m/s of lateral gust
     roll_gust_gain_rad_per_ms: float = 0.02
+    #: weathercock stability: fraction of the gust flow angle (w/V, v/V) the nose follows
     pitch_gust_gain: float = 0.5
     yaw_gust_gain: float = 0.5
+    #: second-order low-pass cut-offs of the attitude response to gusts
     roll_response_hz: float = 0.7
     pitch_yaw_response_hz: float = 1.0
     flex_frequency_hz: float = 4.0
@@ -138,6 +158,8 @@ class FlightPlan:
         rate x (time between the ramp starts).
         """
         dh = height_agl_m - self.height_agl_m
+        if dh == 0.0 or rate_ms == 0.0:
+            raise ValueError("a climb or descent needs a height change and a non-zero rate")
         rate = np.sign(dh) * abs(rate_ms)
         steady = dh / rate
         ramp = self.aircraft.climb_ramp_s
@@ -149,12 +171,16 @@ class FlightPlan:
     def _turn(self, heading_change_rad: float, bank_rad: float, phase: int, bank_class: float):
         """Bank, hold and roll out so that the air track turns by ``heading_change_rad``."""
         tas = self.targets["tas"]
+        if tas < self.aircraft.min_flight_speed_ms:
+            raise ValueError("turns are flown in the air: set a flight speed first")
         bank = np.sign(heading_change_rad) * abs(bank_rad)
         ramp = self.aircraft.bank_ramp_s(bank)
         g = self.gravity_ms2
         x = np.linspace(0.0, 1.0, 4001)
         ramp_turn = np.trapezoid(np.tan(bank * smooth_step(x)), x) * ramp * g / tas
         hold = (heading_change_rad - 2.0 * ramp_turn) / (g * np.tan(bank) / tas)
+        if hold < 0.0:
+            raise ValueError("heading change too small for this bank: roll-in and out overshoot")
         self.ramp("bank", bank, ramp)
         self.ramp("bank", 0.0, ramp, start_s=self.t_s + ramp + hold)
         self.segment(phase, 2.0 * ramp + hold, bank_class)
@@ -169,13 +195,14 @@ class FlightPlan:
         """Take-off roll, rotation, lift-off and climb to ``height_agl_m``."""
         a = self.aircraft
         self.ramp("tas", a.liftoff_speed_ms, a.takeoff_roll_s)
-        self.ramp("aero", 1.0, 4.0, start_s=self.t_s + a.takeoff_roll_s - 3.0)
+        rotate = self.t_s + a.takeoff_roll_s - a.rotation_lead_s
+        self.ramp("aero", 1.0, a.rotation_s, start_s=rotate)
         self.segment(1, a.takeoff_roll_s)
         self.events["liftoff_s"] = float(self.t_s)
-        self.ramp("air", 1.0, 10.0)
+        self.ramp("air", 1.0, a.liftoff_drift_s)
         self.ramp("tas", climb_speed_ms, a.speed_ramp_s(climb_speed_ms - a.liftoff_speed_ms))
         duration = self._vertical(height_agl_m, climb_rate_ms)
-        initial = min(20.0, duration)
+        initial = min(a.initial_climb_label_s, duration)
         self.segment(1, initial)
         self.segment(2, duration - initial)
         return self
@@ -225,12 +252,12 @@ class FlightPlan:
         approach_ramp = a.speed_ramp_s(a.approach_speed_ms - self.targets["tas"])
         self.ramp("tas", a.approach_speed_ms, approach_ramp)
         touchdown = t_start + self._vertical(0.0, descent_rate_ms)
-        self.ramp("air", 0.0, 12.0, start_s=touchdown - 12.0)
-        self.ramp("aero", 0.0, 4.0, start_s=touchdown + 0.5)
-        self.ramp("tas", 0.0, a.rollout_s, start_s=touchdown + 2.0)
-        stop = touchdown + 2.0 + a.rollout_s
+        self.ramp("air", 0.0, a.decrab_s, start_s=touchdown - a.decrab_s)
+        self.ramp("aero", 0.0, a.rotation_s, start_s=touchdown + a.derotation_delay_s)
+        self.ramp("tas", 0.0, a.rollout_s, start_s=touchdown + a.brake_delay_s)
+        stop = touchdown + a.brake_delay_s + a.rollout_s
         self.events["touchdown_s"] = float(touchdown)
-        final = max(touchdown - 30.0, t_start)
+        final = max(touchdown - a.final_approach_label_s, t_start)
         self.segment(7, final - t_start)
         self.segment(8, stop - final)
         self.ground(rest_s)
@@ -423,9 +450,7 @@ def _gust_responses(c: _Commands, atm: Atmosphere, a: AircraftModel, rate_hz: fl
     dh = -c.air * cumulative_trapezoid(held, 1.0 / rate_hz)
     # Horizontal: the aircraft's inertia lets it follow only the slow gusts.
     ct, st = np.cos(c.track), np.sin(c.track)
-    g_ne = np.column_stack(
-        [gust[:, 0] * ct - gust[:, 1] * st, gust[:, 0] * st + gust[:, 1] * ct]
-    )
+    g_ne = np.column_stack([gust[:, 0] * ct - gust[:, 1] * st, gust[:, 0] * st + gust[:, 1] * ct])
     f_h = 1.0 / (2.0 * np.pi * a.horizontal_response_time_constant_s)
     drift = c.air[:, None] * lowpass(g_ne, f_h, rate_hz, order=2)
     # Attitude: dihedral roll and weathercock pitch/yaw into the relative wind.
@@ -467,6 +492,54 @@ def _geodetic(lat0: float, lon0: float, h: np.ndarray, v_ne: np.ndarray, dt: flo
     return lat, lon0 + cumulative_trapezoid(dlon, dt)
 
 
+def _wind_at_aircraft(atm: Atmosphere, c: _Commands, height: np.ndarray) -> np.ndarray:
+    """True wind (N, 3) NED: mean profile plus the frozen gusts rotated from track axes."""
+    gust = atm.turbulence_along_path(c.path_m, height)  # along track, to starboard, up
+    ct, st = np.cos(c.track), np.sin(c.track)
+    wind = atm.mean_wind_ned(height)
+    wind[:, 0] += gust[:, 0] * ct - gust[:, 1] * st
+    wind[:, 1] += gust[:, 0] * st + gust[:, 1] * ct
+    wind[:, 2] -= gust[:, 2]
+    return wind
+
+
+def _body_kinematics(euler, rate, accel, lat, h, vel, acc, wind) -> dict[str, np.ndarray]:
+    """Body rates, gyro rates, specific force and flow angles of one block of samples."""
+    w_nb, w_dot = body_rates_from_euler(euler, rate, accel)
+    c_nb = frames.euler_to_dcm(euler[:, 0], euler[:, 1], euler[:, 2])
+    w_ie = frames.earth_rate_ned(lat)
+    w_en = frames.transport_rate_ned(lat, h, vel)
+    w_ib = w_nb + frames.mat_t_vec(c_nb, w_ie + w_en)
+    coriolis = np.cross(2.0 * w_ie + w_en, vel)
+    f_b = frames.mat_t_vec(c_nb, acc + coriolis - frames.gravity_ned(lat, h))
+    v_rel = frames.mat_t_vec(c_nb, vel - wind)
+    out = {}
+    for names, values in (
+        (("wnb_x_rads", "wnb_y_rads", "wnb_z_rads"), w_nb),
+        (("p_rads", "q_rads", "r_rads"), w_ib),
+        (("wdot_x_rads2", "wdot_y_rads2", "wdot_z_rads2"), w_dot),
+        (("fx_ms2", "fy_ms2", "fz_ms2"), f_b),
+    ):
+        out.update({name: values[:, k] for k, name in enumerate(names)})
+    out["tas_ms"] = np.linalg.norm(v_rel, axis=1)
+    # arctan2 keeps the angles defined at rest in a tailwind (then beyond +-90 deg)
+    out["alpha_rad"] = np.arctan2(v_rel[:, 2], v_rel[:, 0])
+    out["beta_rad"] = np.arctan2(v_rel[:, 1], v_rel[:, 0])
+    return out
+
+
+def _labels(plan: FlightPlan, n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample phase code (int8) and nominal bank class (deg) from the plan's segments."""
+    phase = np.zeros(n, dtype=np.int8)
+    bank_class = np.zeros(n)
+    for seg in plan.segments:
+        i0, i1 = int(round(seg.t0_s * rate_hz)), int(round(seg.t1_s * rate_hz))
+        phase[i0:i1] = seg.phase
+        bank_class[i0:i1] = seg.bank_class_deg
+    phase[-1] = plan.segments[-1].phase
+    return phase, bank_class
+
+
 def fly(
     plan: FlightPlan,
     atm: Atmosphere,
@@ -482,100 +555,66 @@ def fly(
     """
     a = plan.aircraft
     lat0, lon0, h0 = origin_rad
-    dt = 1.0 / rate_hz
     c = _sample_commands(plan, rate_hz, h0)
     n = c.t.size
     dh, drift, wobble = _gust_responses(c, atm, a, rate_hz)
     height = c.height_cmd + dh
-    mean_wind = atm.mean_wind_ned(height)
     v_air_h = c.tas * np.cos(c.path_angle)
     v_ne = np.column_stack([v_air_h * np.cos(c.track), v_air_h * np.sin(c.track)])
-    v_ne += c.air[:, None] * (mean_wind[:, :2] + drift)
-    del drift, mean_wind
+    v_ne += c.air[:, None] * (atm.mean_wind_ned(height)[:, :2] + drift)
+    del drift
 
     # Spline the height above the runway: small numbers keep the rounding noise of the
     # second derivative (amplified by 1/dt^2) at the 1e-10 m/s^2 level.
-    kin = np.column_stack([v_ne, height - h0])
-    d1, d2 = spline_derivatives(c.t, kin)
+    d1, d2 = spline_derivatives(c.t, np.column_stack([v_ne, height - h0]))
     vel = np.column_stack([v_ne, -d1[:, 2]])
     acc = np.column_stack([d1[:, :2], -d2[:, 2]])
-    del kin, d1, d2
-    lat, lon = _geodetic(lat0, lon0, height, v_ne, dt)
-
+    del d1, d2
+    lat, lon = _geodetic(lat0, lon0, height, v_ne, 1.0 / rate_hz)
     euler = _euler_history(c, wobble, a)
     del wobble
     rate, accel = spline_derivatives(c.t, euler)
+    wind = _wind_at_aircraft(atm, c, height)
 
+    # One (columns, N) block filled in place: the DataFrame wraps it without a copy.
     cols = np.empty((len(TRUTH_COLUMNS) - 1, n))
     idx = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
-
-    def put(names, values):
-        values = np.asarray(values).reshape(n, -1)
-        for k, name in enumerate(names):
-            cols[idx[name]] = values[:, k]
-
-    put(["gps_time_s"], start_gps_time_s + c.t)
-    put(["lat_rad"], lat)
-    put(["lon_rad"], lon)
-    put(["height_m"], height)
-    put(["vn_ms", "ve_ms", "vd_ms"], vel)
-    put(["an_ms2", "ae_ms2", "ad_ms2"], acc)
-    put(["roll_rad", "pitch_rad"], euler[:, :2])
-    put(["heading_rad"], np.mod(euler[:, 2], 2.0 * np.pi))
-
+    direct = {
+        "gps_time_s": start_gps_time_s + c.t,
+        "lat_rad": lat,
+        "lon_rad": lon,
+        "height_m": height,
+        "roll_rad": euler[:, 0],
+        "pitch_rad": euler[:, 1],
+        "heading_rad": np.mod(euler[:, 2], 2.0 * np.pi),
+        "static_pressure_pa": atm.pressure_pa(height),
+        "static_temperature_k": atm.temperature_k(height),
+        "rh_pct": atm.rh_pct(height),
+    }
+    for k, axis in enumerate("ned"):
+        direct[f"v{axis}_ms"] = vel[:, k]
+        direct[f"a{axis}_ms2"] = acc[:, k]
+        direct[f"wind_{axis}_ms"] = wind[:, k]
+    for name, values in direct.items():
+        cols[idx[name]] = values
+    del direct
     for s in range(0, n, _CHUNK):
         sl = slice(s, s + _CHUNK)
-        _body_kinematics(cols, idx, sl, euler[sl], rate[sl], accel[sl], lat[sl], height[sl],
-                         vel[sl], acc[sl], atm, c.path_m[sl], c.track[sl])
-    del rate, accel, euler, vel, acc
+        block = _body_kinematics(
+            euler[sl], rate[sl], accel[sl], lat[sl], height[sl], vel[sl], acc[sl], wind[sl]
+        )
+        for name, values in block.items():
+            cols[idx[name], sl] = values
+    del rate, accel, euler, vel, acc, wind
 
-    put(["static_pressure_pa"], atm.pressure_pa(height))
-    put(["static_temperature_k"], atm.temperature_k(height))
-    put(["rh_pct"], atm.rh_pct(height))
     load_change = -cols[idx["fz_ms2"]] / frames.normal_gravity(lat, height) - 1.0
-    flex = flexure_response(load_change, rate_hz, a.flex_frequency_hz, a.flex_damping_ratio,
-                            a.flex_gain_m_per_g)
-    put(["flex_d_m"], flex[0])
-    put(["flex_ddot_ms"], flex[1])
-    put(["flex_dddot_ms2"], flex[2])
+    flex = flexure_response(
+        load_change, rate_hz, a.flex_frequency_hz, a.flex_damping_ratio, a.flex_gain_m_per_g
+    )
+    for name, values in zip(("flex_d_m", "flex_ddot_ms", "flex_dddot_ms2"), flex, strict=True):
+        cols[idx[name]] = values
 
     table = pd.DataFrame(cols.T, columns=list(TRUTH_COLUMNS)[:-1], copy=False)
-    phase = np.zeros(n, dtype=np.int8)
-    bank_class = np.zeros(n)
-    for seg in plan.segments:
-        i0, i1 = int(round(seg.t0_s * rate_hz)), int(round(seg.t1_s * rate_hz))
-        phase[i0:i1] = seg.phase
-        bank_class[i0:i1] = seg.bank_class_deg
-    phase[-1] = plan.segments[-1].phase
+    phase, bank_class = _labels(plan, n, rate_hz)
     table["phase"] = phase
     return table, {"bank_class_deg": bank_class}
-
-
-def _body_kinematics(cols, idx, sl, euler, rate, accel, lat, h, vel, acc, atm, path_m, track):
-    """Fill body rates, gyro rates, specific force, wind and flow angles of one block."""
-    w_nb, w_dot = body_rates_from_euler(euler, rate, accel)
-    c_nb = frames.euler_to_dcm(euler[:, 0], euler[:, 1], euler[:, 2])
-    w_ie = frames.earth_rate_ned(lat)
-    w_en = frames.transport_rate_ned(lat, h, vel)
-    w_ib = w_nb + frames.mat_t_vec(c_nb, w_ie + w_en)
-    coriolis = np.cross(2.0 * w_ie + w_en, vel)
-    f_b = frames.mat_t_vec(c_nb, acc + coriolis - frames.gravity_ned(lat, h))
-    gust = atm.turbulence_along_path(path_m, h)
-    ct, st = np.cos(track), np.sin(track)
-    wind = atm.mean_wind_ned(h)
-    wind[:, 0] += gust[:, 0] * ct - gust[:, 1] * st
-    wind[:, 1] += gust[:, 0] * st + gust[:, 1] * ct
-    wind[:, 2] -= gust[:, 2]
-    v_rel = frames.mat_t_vec(c_nb, vel - wind)
-    for names, values in (
-        (("wnb_x_rads", "wnb_y_rads", "wnb_z_rads"), w_nb),
-        (("p_rads", "q_rads", "r_rads"), w_ib),
-        (("wdot_x_rads2", "wdot_y_rads2", "wdot_z_rads2"), w_dot),
-        (("fx_ms2", "fy_ms2", "fz_ms2"), f_b),
-        (("wind_n_ms", "wind_e_ms", "wind_d_ms"), wind),
-    ):
-        for k, name in enumerate(names):
-            cols[idx[name], sl] = values[:, k]
-    cols[idx["tas_ms"], sl] = np.linalg.norm(v_rel, axis=1)
-    cols[idx["alpha_rad"], sl] = np.arctan2(v_rel[:, 2], v_rel[:, 0])
-    cols[idx["beta_rad"], sl] = np.arctan2(v_rel[:, 1], v_rel[:, 0])
