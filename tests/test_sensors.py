@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from processing import frames
+from processing import airdata, frames
 from processing.simulation import sensors
 from processing.simulation.constellation import wing_up_normals_body
 from processing.simulation.effects import (
@@ -483,8 +483,11 @@ def test_flow_angles_invert_with_the_calibration(truth, perfect):
     assert np.max(np.abs(alpha - alpha_true)) < 5e-6
     assert np.max(np.abs(beta - beta_true)) < 5e-6
     tas = np.linalg.norm(air, axis=1)
-    mach = tas / np.sqrt(1.4 * 287.05 * 283.15)
-    q = 85000.0 * ((1.0 + 0.2 * mach**2) ** 3.5 - 1.0)
+    # Humid air (60 % RH at 10 degC): speed of sound and pitot relation with moist constants.
+    moist = airdata.moist_air_from_rh(60.0, 283.15, 85000.0)
+    mach = tas / np.sqrt(moist.gamma * moist.r_j_kg_k * 283.15)
+    g = moist.gamma
+    q = 85000.0 * ((1.0 + 0.5 * (g - 1.0) * mach**2) ** (g / (g - 1.0)) - 1.0)
     assert np.max(np.abs(press["q"] / q - 1.0)) < 1e-9
     # Offsets: the declared calibration then reads alpha - offset, beta - offset.
     off = sensors.simulate_sensors(

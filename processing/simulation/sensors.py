@@ -36,7 +36,7 @@ import pandas as pd
 from scipy.interpolate import CubicSpline
 from scipy.signal import cont2discrete, lfilter, lfilter_zi, ss2tf
 
-from processing import frames
+from processing import airdata, frames
 from processing.simulation import constellation as cst
 from processing.simulation.cpm_emulation import emulate_cpm
 from processing.simulation.effects import SensorConfig
@@ -625,9 +625,9 @@ def _gps(k: _Kinematics, cfg: SensorConfig):
 # --------------------------------------------------------------------------------- ADP
 
 
-def impact_pressure(p_pa, mach):
-    """Compressible (subsonic) impact pressure p((1 + 0.2 M^2)^3.5 - 1), Pa."""
-    return p_pa * ((1.0 + 0.2 * mach**2) ** 3.5 - 1.0)
+def impact_pressure(p_pa, mach, gamma=GAMMA_AIR):
+    """Compressible (subsonic) impact pressure p((1 + (g-1)/2 M^2)^(g/(g-1)) - 1), Pa."""
+    return p_pa * ((1.0 + 0.5 * (gamma - 1.0) * mach**2) ** (gamma / (gamma - 1.0)) - 1.0)
 
 
 def _adp_air(k: _Kinematics, cfg: SensorConfig, ts: np.ndarray):
@@ -658,8 +658,10 @@ def _adp(k: _Kinematics, cfg: SensorConfig):
     tas, alpha, beta, rec_grid = _adp_air(k, cfg, tsm)
     p_true = np.interp(tsm, k.t, k.p)
     temp_true = np.interp(tsm, k.t, k.temp_k)
-    mach = tas / np.sqrt(GAMMA_AIR * R_AIR_JKGK * temp_true)
-    q_true = impact_pressure(p_true, mach)
+    # Moist air: the speed of sound and the pitot relation use the humid gas constants.
+    moist = airdata.moist_air_from_rh(np.interp(tsm, k.t, k.rh), temp_true, p_true)
+    mach = tas / np.sqrt(moist.gamma * moist.r_j_kg_k * temp_true)
+    q_true = impact_pressure(p_true, mach, moist.gamma)
     alpha_deg, beta_deg = np.rad2deg(alpha), np.rad2deg(beta)
     q = q_true + cfg.q_noise_pa * rng.standard_normal(n_m)
     p_alpha = q_true * (alpha_deg - cfg.a0_deg) / cfg.a1_deg
