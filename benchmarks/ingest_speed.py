@@ -55,11 +55,12 @@ def ours(drive: str) -> dict:
 def _child(kind: str, arg: str) -> dict:
     """Run one side in a fresh interpreter; add its peak RSS."""
     code = (
-        "import json, resource, sys\n"
+        "import json, sys\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
         "from benchmarks.ingest_speed import baseline, ours\n"
         f"r = {kind}({arg})\n"
-        "r['peak_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+        "r['peak_rss_mb'] = int(hwm.split()[1]) / 1024\n"
         "print(json.dumps(r))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
@@ -77,26 +78,30 @@ def main() -> None:
     if args.drive:
         drive = Path(args.drive)
     else:
-        from processing.simulation.run import simulate
-
         tmp = tempfile.TemporaryDirectory(prefix="flightmet-bench-")
         t0 = time.perf_counter()
-        simulate("long", args.seed, tmp.name)
+        # In its own process, so the simulation's memory is not counted in the readers' peaks.
+        subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv[1]); "
+                        "from processing.simulation.run import simulate; "
+                        "simulate('long', int(sys.argv[2]), sys.argv[3])",
+                        str(ROOT), str(args.seed), tmp.name], check=True, cwd=ROOT)
         print(f"simulated the 4-hour 'long' flight in {time.perf_counter() - t0:.1f} s")
         drive = Path(tmp.name) / "drive"
     files = sorted(str(p) for p in drive.glob("*.BLF"))
     size_mb = sum(Path(f).stat().st_size for f in files) / 1e6
     print(f"drive: {len(files)} BLF files, {size_mb:.1f} MB")
-    # The compiled object walk is cached on disk; warm it so (b) measures reading, not JIT.
-    _child("ours", repr(str(drive)))
-    b = _child("ours", repr(str(drive)))
+    # Three runs of (b), each in a fresh process (imports included); the median is reported.
+    runs = sorted((_child("ours", repr(str(drive))) for _ in range(3)),
+                  key=lambda r: r["seconds"])
+    b = runs[1]
     a = _child("baseline", repr(files[: args.baseline_files]))
     fa = a["frames"] / a["seconds"]
     fb = b["frames"] / b["seconds"]
     print(f"(a) python-can BLFReader + cantools per frame: {a['frames']:,} frames in "
           f"{a['seconds']:.1f} s = {fa:,.0f} frames/s, peak RSS {a['peak_rss_mb']:.0f} MB")
     print(f"(b) flightmet ingest (decode + streams + clock): {b['frames']:,} frames in "
-          f"{b['seconds']:.1f} s = {fb:,.0f} frames/s, peak RSS {b['peak_rss_mb']:.0f} MB")
+          f"{b['seconds']:.2f} s (median of 3; fastest {runs[0]['seconds']:.2f} s) = "
+          f"{fb:,.0f} frames/s, peak RSS {b['peak_rss_mb']:.0f} MB")
     print(f"ratio (b)/(a): {fb / fa:.1f}x")
     if tmp:
         tmp.cleanup()

@@ -4,9 +4,9 @@ The same function serves the command line and the worker job, so both write the 
 Each flight's folder is built in a staging folder beside it and renamed into place when
 complete; a reader sees the old complete folder or the new complete folder, never a mix.
 
-Stages run in order on each flight; each stage takes the flight's state (ingested streams,
-configuration, the products and residual tables made so far) and adds to it. The chain grows
-by adding stages to ``STAGES``.
+Stages run in order on each flight (:func:`default_stages`); each takes the flight's state
+(ingested streams, configuration, the products and residual tables made so far) and adds
+to it.
 """
 
 from __future__ import annotations
@@ -49,8 +49,52 @@ class FlightState:
     report: dict = field(default_factory=dict)
 
 
-#: (name, function) in running order; each function mutates a FlightState.
-STAGES: list[tuple[str, Callable[[FlightState], None]]] = []
+def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
+    """The chain in running order: (name, function); each function mutates a FlightState.
+
+    A stage whose input is missing (no ADP stream, no navigation) records why in the report
+    instead of failing the flight.
+    """
+    from processing.radiosonde import radiosonde_stage
+    from processing.temperature import temperature_stage
+    from processing.wind_product import wind_stage
+
+    stages: list[tuple[str, Callable[[FlightState], None]]] = []
+    try:
+        from processing.navigation.stage import navigation_stage
+    except ImportError:
+        navigation_stage = None
+    try:
+        from processing.flexure import flex_stage
+        from processing.turbulence import turbulence_stage
+    except ImportError:
+        flex_stage = turbulence_stage = None
+    if navigation_stage is not None:
+        stages.append(("navigation", navigation_stage))
+    if flex_stage is not None:
+        stages.append(("flexure", requires(flex_stage, "navigation", "adp_accel")))
+    stages.append(("temperature", requires(temperature_stage, None, "adp")))
+    stages.append(("wind", requires(wind_stage, "navigation", "adp")))
+    if turbulence_stage is not None:
+        stages.append(("turbulence", requires(turbulence_stage, "wind", None)))
+    stages.append(("radiosonde", requires(radiosonde_stage, "temperature", None)))
+    return stages
+
+
+def requires(func, product: str | None, stream: str | None):
+    """Wrap a stage so that it is skipped, with the reason, when its input is missing."""
+
+    def stage(state: FlightState) -> None:
+        if product is not None and product not in state.products:
+            state.report.setdefault("skipped", {})[func.__name__] = f"no {product} product"
+            return
+        if stream is not None and stream not in state.flight.streams:
+            state.report.setdefault("skipped", {})[func.__name__] = f"no {stream} stream"
+            return
+        func(state)
+
+    stage.__name__ = func.__name__
+    return stage
 
 
 @dataclass
@@ -74,9 +118,10 @@ def _publish(staging: Path, final: Path) -> None:
 def run_flight(state: FlightState, progress: Progress | None = None) -> None:
     """Run every stage on one flight, timing each."""
     timings = {}
-    for k, (name, func) in enumerate(STAGES):
+    stages = default_stages()
+    for k, (name, func) in enumerate(stages):
         if progress:
-            progress(k / max(len(STAGES), 1), name)
+            progress(k / max(len(stages), 1), name)
         t0 = time.perf_counter()
         func(state)
         timings[name] = round(time.perf_counter() - t0, 3)
@@ -115,8 +160,21 @@ def write_flight(state: FlightState, out_dir: Path, meta: dict) -> FlightOutput:
         "products": written,
     }
     write_json_atomic(report, staging / "report.json")
+    _write_plots(state, staging)
     _publish(staging, final)
     return FlightOutput(fid, final, written, report)
+
+
+def _write_plots(state: FlightState, folder: Path) -> None:
+    """PNG figures of the documents that have them."""
+    if "radiosonde" in state.documents:
+        from processing.radiosonde import write_plots
+
+        write_plots(state.documents["radiosonde"], folder / "plots")
+    if "turbulence" in state.documents:
+        from processing.turbulence import write_plots as turbulence_plots
+
+        turbulence_plots(state.documents["turbulence"], folder / "plots")
 
 
 def process(input_paths, out_dir: str | Path, aircraft: AircraftConfig | str | Path | None = None,

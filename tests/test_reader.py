@@ -123,3 +123,18 @@ def test_other_python_can_formats_read_like_blf(tmp_path, ext, writer):
     # ASC and TRC keep 1 us / 0.1 ms of time: stamps agree to that, values exactly.
     assert np.allclose(a.streams["imu"]["gps_time_s"], b.streams["imu"]["gps_time_s"], atol=2e-4)
     assert (a.streams["imu"]["p_dps"].to_numpy() == b.streams["imu"]["p_dps"].to_numpy()).all()
+
+
+def test_txt_table_with_a_cut_last_row(tmp_path):
+    import pandas as pd
+
+    from processing.ingest.txt import TXT_COLUMNS, read_txt, write_txt
+
+    table = pd.DataFrame({c: np.arange(10, dtype=float) + k for k, c in enumerate(TXT_COLUMNS)})
+    p = tmp_path / "04300200.TXT"
+    write_txt(p, table)
+    raw = p.read_bytes()
+    p.write_bytes(raw[: raw.rstrip().rfind(b" ")])  # the last row loses its last field
+    out, notes = read_txt(p)
+    assert len(out) == 9 and notes["rows_dropped_incomplete"] == 1
+    assert out["lat_deg"].tolist() == list(np.arange(9) + 1.0)

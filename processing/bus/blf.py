@@ -27,6 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:  # ISA-L inflate is a drop-in for zlib's, several times faster
+    from isal import isal_zlib
+except ImportError:  # pragma: no cover - the dependency is declared; this keeps zlib working
+    isal_zlib = None
+
 from processing.errors import BadInput
 
 FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
@@ -109,6 +114,20 @@ def _u64(block: np.ndarray, at: int) -> np.ndarray:
     return np.ascontiguousarray(block[:, at:at + 8]).view("<u8").reshape(-1)
 
 
+def _inflate(data: bytes) -> bytes:
+    """Decompress one container: ISA-L when it can (about 4x zlib), else zlib.
+
+    A container cut short by a truncated file is decompressed as far as it goes by zlib's
+    streaming object, which returns what it has instead of failing.
+    """
+    if isal_zlib is not None:
+        try:
+            return isal_zlib.decompress(data)
+        except isal_zlib.error:
+            pass
+    return zlib.decompressobj().decompress(data)
+
+
 def _read_containers(raw: bytes, name: str, notes: dict) -> bytes:
     """Concatenated payloads of the top-level objects, decompressed."""
     parts = []
@@ -140,8 +159,7 @@ def _read_containers(raw: bytes, name: str, notes: dict) -> bytes:
                 parts.append(data)
             elif method == 2:
                 try:
-                    zobj = zlib.decompressobj()
-                    parts.append(zobj.decompress(data))
+                    parts.append(_inflate(data))
                 except zlib.error as exc:
                     notes["corrupt_containers"] = notes.get("corrupt_containers", 0) + 1
                     notes.setdefault("problems", []).append(
@@ -222,7 +240,7 @@ def _fixed_stride_frames(stream: np.ndarray, start: float, notes: dict) -> BlfFr
         "names": ["sig", "hsize", "hver", "osize", "otype", "flags", "ts", "channel", "dlc",
                   "id", "data"],
         "formats": ["<u4", "<u2", "<u2", "<u4", "<u4", "<u4", "<u8", "<u2", "u1", "<u4",
-                    ("u1", (8,))],
+                    "<u8"],
         "offsets": [0, 4, 6, 8, 12, 16, 24, hsize, hsize + 3, hsize + 4, hsize + 8],
         "itemsize": size,
     })
@@ -236,7 +254,7 @@ def _fixed_stride_frames(stream: np.ndarray, start: float, notes: dict) -> BlfFr
     notes["error_frames"] = 0
     factor = np.where(rec["flags"] == TIME_TEN_MICS, 1e-5, 1e-9)
     dlc = np.minimum(rec["dlc"], 8).astype(np.uint8)
-    payload = rec["data"].copy()
+    payload = np.ascontiguousarray(rec["data"]).view(np.uint8).reshape(n, 8)
     short = dlc < 8
     if short.any():
         payload[np.arange(8)[None, :] >= dlc[:, None]] = 0

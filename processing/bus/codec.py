@@ -131,7 +131,11 @@ def decode_raw(words: np.ndarray, sig: SignalSpec) -> np.ndarray:
 
 def decode_message(msg: MessageSpec, payloads: np.ndarray) -> dict[str, np.ndarray]:
     """Physical values of every signal of ``msg`` for payloads of shape (N, 8)."""
-    words = payload_words(payloads)
+    return decode_words(msg, payload_words(payloads))
+
+
+def decode_words(msg: MessageSpec, words: np.ndarray) -> dict[str, np.ndarray]:
+    """Physical values of every signal of ``msg`` for little-endian uint64 payload words."""
     out = {}
     for sig in msg.signals:
         raw = decode_raw(words, sig)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from processing.bus.codec import BusSpec, decode_message
+from processing.bus.codec import BusSpec, decode_words, payload_words
 
 DUPLICATE_WINDOW_S = 0.005
 GPS_EPOCH_S = 0.2
@@ -71,8 +71,11 @@ class StreamCounters:
 
 def split_messages(frames: CanFrames, bus: BusSpec, counters: StreamCounters) -> dict:
     """Decoded tables per DBC message name (logger_time_s + physical signals)."""
-    ids = frames.arbitration_id.astype(np.int64)
-    by_id = np.argsort(ids, kind="stable")  # one sort; each message is then a slice
+    ids = frames.arbitration_id
+    words = payload_words(frames.payload)
+    # One stable sort (radix for 11-bit identifiers held as uint16); each message is a slice.
+    key = ids.astype(np.uint16) if ids.size and int(ids.max()) < 65536 else ids
+    by_id = np.argsort(key, kind="stable")
     sorted_ids = ids[by_id]
     uniq, first, counts = np.unique(sorted_ids, return_index=True, return_counts=True)
     counters.frames_per_id = {int(k): int(c) for k, c in zip(uniq, counts, strict=True)}
@@ -89,33 +92,37 @@ def split_messages(frames: CanFrames, bus: BusSpec, counters: StreamCounters) ->
         if bad_len.any():
             sel = sel[~bad_len]
         t = frames.logger_time_s[sel]
-        pl = frames.payload[sel]
+        w = words[sel]
         backwards = np.r_[False, np.diff(t) < 0]
         if backwards.any():
             counters.dropped["out_of_order_reordered"] += int(backwards.sum())
             order = np.argsort(t, kind="stable")
-            t, pl = t[order], pl[order]
-        keep = _not_duplicate(t, pl)
+            t, w = t[order], w[order]
+        keep = _not_duplicate(t, w)
         counters.drop("duplicate", int((~keep).sum()), msg.name)
         if not keep.all():
-            t, pl = t[keep], pl[keep]
-        table = pd.DataFrame(decode_message(msg, pl))
+            t, w = t[keep], w[keep]
+        table = pd.DataFrame(decode_words(msg, w))
         table.insert(0, "logger_time_s", t)
         counters.decoded_per_message[msg.name] = len(table)
         out[msg.name] = table
     return out
 
 
-def _not_duplicate(t: np.ndarray, payload: np.ndarray) -> np.ndarray:
-    """False for a frame whose exact payload already arrived within DUPLICATE_WINDOW_S."""
-    if t.size < 2:
-        return np.ones(t.size, dtype=bool)
-    words = np.ascontiguousarray(payload).view("<u8").reshape(-1)
-    order = np.lexsort((t, words))
-    same = (words[order][1:] == words[order][:-1]) & (
-        np.diff(t[order]) < DUPLICATE_WINDOW_S)
+def _not_duplicate(t: np.ndarray, words: np.ndarray) -> np.ndarray:
+    """False for a frame whose exact payload already arrived within DUPLICATE_WINDOW_S.
+
+    ``t`` is in time order. Each frame is compared with the earlier frames of the window
+    (at most a few dozen: the satellites of one epoch), one shifted comparison per lag.
+    """
     keep = np.ones(t.size, dtype=bool)
-    keep[order[1:][same]] = False
+    if t.size < 2 or np.min(np.diff(t)) >= DUPLICATE_WINDOW_S:
+        return keep
+    first_in_window = np.searchsorted(t, t - DUPLICATE_WINDOW_S, side="left")
+    max_lag = int(np.max(np.arange(t.size) - first_in_window))
+    for lag in range(1, max_lag + 1):
+        same = (words[lag:] == words[:-lag]) & (t[lag:] - t[:-lag] < DUPLICATE_WINDOW_S)
+        keep[lag:] &= ~same
     return keep
 
 

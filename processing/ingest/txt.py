@@ -51,26 +51,22 @@ def read_txt(path: str | Path, data: bytes | None = None) -> tuple[pd.DataFrame,
     raw = Path(path).read_bytes() if data is None else data
     if not raw:
         return pd.DataFrame(columns=list(TXT_PRODUCT_NAMES.values())), {"empty_file": True}
-    text = raw.decode("ascii", errors="replace")
-    lines = text.splitlines()
+    lines = raw[:1024].decode("ascii", errors="replace").splitlines()
     header = lines[0].split()
     if header != TXT_COLUMNS:
         raise TxtFormatError(
             f"{name}: line 1 is not the DIO table header (expected {' '.join(TXT_COLUMNS)!r})")
-    body = lines[2:] if len(lines) > 1 and lines[1].split()[:1] == ["s"] else lines[1:]
-    rows, bad = [], []
-    for i, line in enumerate(body, start=3):
-        parts = line.split()
-        if not parts:
-            continue
-        if len(parts) != len(TXT_COLUMNS):
-            bad.append(i)
-            continue
-        rows.append(parts)
+    skip = 2 if len(lines) > 1 and lines[1].split()[:1] == ["s"] else 1
     try:
-        values = np.array(rows, dtype=float).reshape(-1, len(TXT_COLUMNS))
+        values = pd.read_csv(io.BytesIO(raw), sep=r"\s+", header=None, skiprows=skip,
+                             names=TXT_COLUMNS, dtype=float, engine="c",
+                             on_bad_lines="skip").to_numpy()
     except ValueError as exc:
         raise TxtFormatError(f"{name}: a row holds a value that is not a number ({exc})") from exc
+    # A row cut short by a power loss has missing trailing fields.
+    incomplete = np.isnan(values).any(axis=1)
+    bad = list(np.flatnonzero(incomplete) + skip + 1)
+    values = values[~incomplete]
     table = pd.DataFrame(values, columns=[TXT_PRODUCT_NAMES[c] for c in TXT_COLUMNS])
     notes = {"rows": len(table)}
     if bad:
