@@ -63,7 +63,12 @@ class Candidate:
     nudge: Any  # (config, values: dict) -> config with the effect at these values
     add: Any  # (config, estimate: dict) -> config with the effect in the model
     in_model: Any  # (config) -> bool
-    switch: bool = False  # True: a model option (on/off), probed once with eps = 1
+    #: (config) -> config with a model option switched on; probed as a parameter "on"
+    #: (eps = 1), and the continuous parameters are then nudged from the switched-on model
+    prepare: Any = None
+
+    def names(self) -> list[str]:
+        return (["on"] if self.prepare else []) + list(self.parameters)
 
 
 def summarise(run: ChainRun) -> dict:
@@ -81,48 +86,60 @@ def summarise(run: ChainRun) -> dict:
 
 
 def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
-          at: dict | None = None):
+          at: dict | None = None, switch: bool = True):
     """Nudged runs of one candidate and its score (None if it has no usable signature).
 
-    ``at`` is the parameter point the current model has (zero for an absent effect).
+    ``at`` is the point of the continuous parameters (zero for an absent effect);
+    ``switch`` False probes only the continuous parameters (the option already on).
     """
-    nudged, eps = [], []
+    nudged, refs, eps, names = [], [], [], []
+    ref = base
+    if cand.prepare is not None and switch:
+        run_on = chain.run(cand.prepare(config), changed=cand.name)
+        nudged.append(run_on.streams)
+        refs.append(base.streams)
+        eps.append(1.0)
+        names.append("on")
+        ref = run_on
     at = at or dict.fromkeys(cand.parameters, 0.0)
     for pname, e in zip(cand.parameters, cand.eps, strict=True):
         values = dict(at)
         values[pname] = at[pname] + e
         run = chain.run(cand.nudge(config, values), changed=cand.name)
         nudged.append(run.streams)
+        refs.append(ref.streams)
         eps.append(e)
+        names.append(pname)
     chain.run(config, changed=cand.name)  # back to the current model's state
-    sens = sensitivity(base.streams, nudged, eps, cand.streams)
+    sens = sensitivity(base.streams, nudged, eps, cand.streams, refs=refs)
     if sens.z0.size == 0 or not np.any(sens.g):
         return None, sens
-    return score_test(cand.name, cand.parameters, sens), sens
+    return score_test(cand.name, names, sens), sens
 
 
 def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: int = 3):
-    """Gauss-Newton steps on the winner's parameters until the step is under 0.1 sigma.
+    """Gauss-Newton steps on the winner's continuous parameters until a step is < 0.1 sigma.
 
     The first estimate comes from sensitivities at zero; where the chain reacts
     non-linearly (filters re-weighting, gates) a few steps about the estimate finish it.
+    A model option the candidate switches on stays on while its parameters are refined.
     """
-    estimate = dict(res.parameters)
-    trial = cand.nudge(config, estimate)
-    run = chain.run(trial, changed=cand.name)
-    if not cand.switch:
+    estimate = {k: res.parameters[k] for k in cand.parameters}
+    if cand.parameters:
+        trial = cand.nudge(config, estimate)
+        run = chain.run(trial, changed=cand.name)
         for _ in range(steps):
-            step, _ = probe(chain, trial, run, cand, at=estimate)
+            step, _ = probe(chain, trial, run, cand, at=estimate, switch=False)
             if step is None:
                 break
             estimate = {k: estimate[k] + step.parameters[k] for k in estimate}
-            res.uncertainty = step.uncertainty
+            res.uncertainty.update(step.uncertainty)
             trial = cand.nudge(config, estimate)
             run = chain.run(trial, changed=cand.name)
             if all(abs(step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
                    for k in estimate):
                 break
-    res.parameters = estimate
+    res.parameters.update(estimate)
     config = cand.add(config, estimate)
     run = chain.run(config, changed=cand.name)
     return config, run, res

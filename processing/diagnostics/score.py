@@ -66,8 +66,14 @@ def _aligned(base: ResidualStream, other: ResidualStream):
 
 
 def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, ResidualStream]],
-                eps: list[float], streams: list[str]) -> Sensitivity:
-    """Stack d z / d theta_j over the named streams (one nudged run per parameter)."""
+                eps: list[float], streams: list[str],
+                refs: list[dict[str, ResidualStream]] | None = None) -> Sensitivity:
+    """Stack d z / d theta_j over the named streams (one nudged run per parameter).
+
+    Column j is (nudged_j - refs_j) / eps_j, normalised by the base run's predicted std;
+    ``refs`` defaults to the base run for every parameter.
+    """
+    refs = refs or [base] * len(nudged)
     z_parts, g_parts, grp, man, used = [], [], [], [], []
     offset = 0
     for name in streams:
@@ -77,12 +83,15 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
         ok = b.valid()
         idx = np.flatnonzero(ok)
         cols = []
-        for run, e in zip(nudged, eps, strict=True):
-            o = run.get(name)
+        for run, ref_run, e in zip(nudged, refs, eps, strict=True):
+            o, r = run.get(name), ref_run.get(name)
             col = np.full((b.values.shape[0], b.values.shape[1]), np.nan)
-            if o is not None:
+            if o is not None and r is not None:
+                ref_vals = np.full(b.values.shape, np.nan)
+                ib, ir = _aligned(b, r)
+                ref_vals[ib] = r.values[ir]
                 ib, io = _aligned(b, o)
-                col[ib] = (o.values[io] - b.values[ib]) / (b.std[ib] * e)
+                col[ib] = (o.values[io] - ref_vals[ib]) / (b.std[ib] * e)
             cols.append(col)
         g = np.stack(cols, axis=-1)  # (N, K, p)
         keep = idx[np.all(np.isfinite(g[idx]), axis=(1, 2))]

@@ -1,0 +1,192 @@
+"""The effect catalogue of the flightmet chain: one entry per effect name of interface.md.
+
+Each entry names the residual streams its signature lives in, its parameters (units in the
+names), how it is nudged in an :class:`~processing.config.AircraftConfig` (as a value the
+chain applies: a known lag, a shifted lever arm, an offset added to a calibration, a known
+sensor bias), and how it is added once found (a filter state the chain then estimates, or
+the estimated value itself). The simulator's model of each effect is in
+``processing/simulation/sensors.py`` under the same name.
+
+| effect | signature | added as |
+| --- | --- | --- |
+| gps_lag | velocity innovation ~ acceleration (Eq. 28) | filter-1 state |
+| antenna_lever_arm | innovation ~ w x r_antenna in turns (Eqs. 29-33) | lever arms, x fixed |
+| probe_lever_arm | wind ~ w x r_probe | probe position corrected |
+| accel_bias | innovation ~ C_nb eta, tilt in turns (Eqs. 25, 27) | filter-1 states |
+| accel_cross_axis | innovation ~ C_nb mu f (Eq. 26) | filter-1 states |
+| gyro_bias | heading/attitude drift between manoeuvres | filter-1 states |
+| gyro_cross_axis | attitude error ~ rates in turns (Eq. 14) | filter-1 states |
+| second_order_attitude | phase prediction ~ angular acceleration (Eqs. 34-42) | filter 2 |
+| cycle_slips | double-difference jumps of whole cycles | filter-2 detection |
+| wing_flex | wind power near the 4 Hz bending mode (Eqs. 43-58) | flexure filter |
+| probe_alpha_offset | vertical wind ~ TAS | calibration offset |
+| probe_beta_offset | lateral wind ~ TAS, sign with heading | calibration offset |
+| adp_time_offset | wind ~ d(attitude)/dt x TAS | known offset |
+| housing_lag | temperature ~ dT/dt on calibration legs (Eqs. 59-69) | lag correction, fitted |
+| recovery_factor | static temperature ~ V^2 at constant altitude | recovery value |
+| logger_drift | clock-envelope curvature | reported from ingest |
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from processing.config import AircraftConfig
+from processing.diagnostics.loop import Candidate
+from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
+
+NAV = "nav"
+WIND = "wind"
+TEMP = "temperature"
+FLEX = "flex"
+
+
+def _copy(cfg: AircraftConfig) -> AircraftConfig:
+    return copy.deepcopy(cfg)
+
+
+def _set_model(key: str, value):
+    """Nudge/add that puts ``value(values)`` in config.model[key]."""
+
+    def apply(cfg, values):
+        out = _copy(cfg)
+        out.model[key] = value(values)
+        return out
+
+    return apply
+
+
+def _in_model(key: str):
+    return lambda cfg: cfg.models(key)
+
+
+def _antenna(cfg, values, on=True):
+    out = _copy(cfg)
+    dx = values.get("dx_m", 0.0)
+    out.gps1_m = np.asarray(cfg.gps1_m, float) + np.array([dx, 0.0, 0.0])
+    out.gps2_m = np.asarray(cfg.gps2_m, float) + np.array([dx, 0.0, 0.0])
+    if on:
+        out.model["antenna_lever_arm"] = True
+    return out
+
+
+def _probe_dx(cfg, values):
+    out = _copy(cfg)
+    out.probe_m = np.asarray(cfg.probe_m, float) + np.array([values["dx_m"], 0.0, 0.0])
+    out.model["probe_lever_arm"] = True
+    return out
+
+
+def _probe_offset(attr: str, effect: str):
+    def apply(cfg, values):
+        out = _copy(cfg)
+        setattr(out.probe, attr, getattr(cfg.probe, attr) + values["deg"])
+        out.model[effect] = True
+        return out
+
+    return apply
+
+
+def _recovery(cfg, values):
+    out = _copy(cfg)
+    out.temperature.recovery = cfg.temperature.recovery + values["delta"]
+    out.model["recovery_factor"] = True
+    return out
+
+
+def _switch(key: str):
+    def apply(cfg, values=None):
+        out = _copy(cfg)
+        out.model[key] = True
+        return out
+
+    return apply
+
+
+def _housing(cfg, values=None):
+    out = _copy(cfg)
+    out.model["housing_lag"] = True
+    out.temperature.lambda_e = None  # estimate from the calibration segments
+    out.temperature.alpha_housing = None
+    return out
+
+
+def catalogue() -> list[Candidate]:
+    """Every effect the loop can test (see the module table)."""
+    nav_streams = ["gps_velocity"]
+    return [
+        Candidate("gps_lag", ["ms"], [10.0], nav_streams, "velocity innovation ~ acceleration",
+                  _set_model("gps_lag", lambda v: {"ms": v["ms"]}),
+                  lambda cfg, est: _switch("gps_lag")(cfg), _in_model("gps_lag")),
+        Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams,
+                  "velocity innovation ~ w x r_antenna in turns",
+                  lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),
+                  _in_model("antenna_lever_arm"), prepare=lambda cfg: _antenna(cfg, {})),
+        Candidate("accel_bias", list(ACCEL_AXES), [1.0, 1.0, 1.0], nav_streams,
+                  "velocity innovation ~ C_nb eta (tilt in turns)",
+                  _set_model("accel_bias", dict), lambda cfg, est: _switch("accel_bias")(cfg),
+                  _in_model("accel_bias")),
+        Candidate("accel_cross_axis", list(CROSS_AXIS), [0.5] * 6, nav_streams,
+                  "velocity innovation ~ C_nb mu f",
+                  _set_model("accel_cross_axis", dict),
+                  lambda cfg, est: _switch("accel_cross_axis")(cfg),
+                  _in_model("accel_cross_axis")),
+        Candidate("gyro_bias", list(GYRO_AXES), [10.0, 10.0, 10.0], nav_streams,
+                  "attitude drift between manoeuvres",
+                  _set_model("gyro_bias", dict), lambda cfg, est: _switch("gyro_bias")(cfg),
+                  _in_model("gyro_bias")),
+        Candidate("gyro_cross_axis", list(CROSS_AXIS), [0.5] * 6, nav_streams,
+                  "attitude error ~ body rates in turns",
+                  _set_model("gyro_cross_axis", dict),
+                  lambda cfg, est: _switch("gyro_cross_axis")(cfg),
+                  _in_model("gyro_cross_axis")),
+        Candidate("second_order_attitude", [], [], ["carrier_phase"],
+                  "phase prediction error ~ angular acceleration",
+                  None, lambda cfg, est: _switch("second_order_attitude")(cfg),
+                  _in_model("second_order_attitude"),
+                  prepare=_switch("second_order_attitude")),
+        Candidate("cycle_slips", [], [], ["carrier_phase"],
+                  "double differences jump by whole cycles",
+                  None, lambda cfg, est: _switch("cycle_slips")(cfg), _in_model("cycle_slips"),
+                  prepare=_switch("cycle_slips")),
+        Candidate("wing_flex", [], [], ["wind_hf"], "wind power near the 4 Hz bending mode",
+                  None, lambda cfg, est: _switch("wing_flex")(cfg), _in_model("wing_flex"),
+                  prepare=_switch("wing_flex")),
+        Candidate("probe_lever_arm", ["dx_m"], [0.2], ["wind", "wind_hf"], "wind ~ w x r_probe",
+                  _probe_dx, _probe_dx, _in_model("probe_lever_arm")),
+        Candidate("probe_alpha_offset", ["deg"], [0.1], ["wind"], "vertical wind ~ TAS",
+                  _probe_offset("a0_deg", "probe_alpha_offset"),
+                  _probe_offset("a0_deg", "probe_alpha_offset"),
+                  _in_model("probe_alpha_offset")),
+        Candidate("probe_beta_offset", ["deg"], [0.1], ["wind"],
+                  "lateral wind ~ TAS, turning with heading",
+                  _probe_offset("b0_deg", "probe_beta_offset"),
+                  _probe_offset("b0_deg", "probe_beta_offset"),
+                  _in_model("probe_beta_offset")),
+        Candidate("adp_time_offset", ["ms"], [5.0], ["wind", "wind_hf"],
+                  "wind ~ rate of attitude change x TAS",
+                  _set_model("adp_time_offset", lambda v: {"ms": v["ms"]}),
+                  _set_model("adp_time_offset", lambda v: {"ms": v["ms"]}),
+                  _in_model("adp_time_offset")),
+        Candidate("housing_lag", [], [], ["temperature", "temperature_level"],
+                  "temperature ~ dT/dt on calibration legs",
+                  None, lambda cfg, est: _housing(cfg), _in_model("housing_lag"),
+                  prepare=_housing),
+        Candidate("recovery_factor", ["delta"], [0.03], ["temperature_level"],
+                  "static temperature ~ V^2 at constant altitude",
+                  _recovery, _recovery, _in_model("recovery_factor")),
+    ]
+
+
+#: Which stages an effect's change makes stale (the rest of a run is reused).
+STAGES_AFTER = {
+    "gps_lag": NAV, "antenna_lever_arm": NAV, "accel_bias": NAV, "accel_cross_axis": NAV,
+    "gyro_bias": NAV, "gyro_cross_axis": NAV, "second_order_attitude": NAV,
+    "cycle_slips": NAV, "logger_drift": NAV,
+    "wing_flex": FLEX,
+    "probe_lever_arm": WIND, "probe_alpha_offset": WIND, "probe_beta_offset": WIND,
+    "adp_time_offset": WIND,
+    "housing_lag": TEMP, "recovery_factor": TEMP,
+}

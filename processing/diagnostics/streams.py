@@ -1,0 +1,141 @@
+"""Residual streams of the flightmet chain, in the form the diagnostics test.
+
+* ``gps_velocity`` — filter 1's velocity innovations (m/s, N/E/D) with their predicted std
+  (the filter's own ``H P H' + R``), per GPS epoch.
+* ``carrier_phase`` — filter 2's double-difference innovations (cycles) with predicted std.
+* ``probe_accel`` — the flexure filter's accelerometer innovations (m/s^2).
+* ``wind`` — the wind's departure from a smooth wind (1 Hz block means of the 20 Hz wind
+  minus a least-squares spline in time with knots every ``WIND_KNOT_S``): what the probe,
+  its lever arm and its timing get wrong shows up there (a flow-angle offset moves with
+  airspeed and heading, a time offset with the rate of attitude change), while the air's
+  own slow changes are absorbed by the spline. The std is the residual's robust spread in
+  the model the loop starts from, held fixed while candidates are probed, so the probes
+  compare like with like.
+* ``temperature`` — the housing-lag calibration residual (degC) on calibration segments.
+
+Each stream carries the manoeuvre class of its samples, from the navigation solution.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import make_lsq_spline
+
+from processing.diagnostics.residual_tests import ResidualStream, classify_manoeuvres
+
+WIND_KNOT_S = 300.0
+WIND_BLOCK_S = 1.0
+
+
+def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame | None:
+    """Manoeuvre class, bank and acceleration at times ``t`` from the navigation product."""
+    if nav is None or not len(nav):
+        return None
+    tn = nav["gps_time_s"].to_numpy()
+    roll = np.interp(t, tn, nav["roll_deg"].to_numpy())
+    speed = np.hypot(nav["vn_ms"].to_numpy(), nav["ve_ms"].to_numpy())
+    accel = np.gradient(speed, tn)
+    # Smooth the along-track acceleration over ~2 s: it is a manoeuvre, not vibration.
+    k = max(int(round(2.0 / max(np.median(np.diff(tn)), 1e-3))), 1)
+    accel = np.convolve(accel, np.ones(k) / k, mode="same")
+    acc = np.interp(t, tn, accel)
+    vz = np.interp(t, tn, nav["vd_ms"].to_numpy())
+    return pd.DataFrame({"manoeuvre": classify_manoeuvres(roll, acc, -vz), "roll_deg": roll,
+                         "accel_along_ms2": acc})
+
+
+def gps_velocity_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
+    used = res["used"].to_numpy(bool) if "used" in res else np.ones(len(res), bool)
+    r = res[used].reset_index(drop=True)
+    t = r["gps_time_s"].to_numpy()
+    vals = r[["innovation_n_ms", "innovation_e_ms", "innovation_d_ms"]].to_numpy()
+    std = r[["predicted_std_n_ms", "predicted_std_e_ms", "predicted_std_d_ms"]].to_numpy()
+    return ResidualStream("gps_velocity", t, vals, std, ["n", "e", "d"],
+                          manoeuvre_context(nav, t), rate_hz=5.0)
+
+
+def carrier_phase_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
+    used = res["used"].to_numpy(bool) if "used" in res else np.ones(len(res), bool)
+    r = res[used].reset_index(drop=True)
+    # One row per (epoch, satellite pair): time keys must be unique for alignment.
+    t = r["gps_time_s"].to_numpy() + 1e-3 * (r["prn"].to_numpy() % 100) / 100.0
+    return ResidualStream("carrier_phase", t, r[["innovation_cycles"]].to_numpy(),
+                          r[["predicted_std_cycles"]].to_numpy(), ["dd"],
+                          manoeuvre_context(nav, r["gps_time_s"].to_numpy()), rate_hz=5.0)
+
+
+def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
+    t = res["gps_time_s"].to_numpy()
+    cols = [c for c in ("innovation_x", "innovation_y", "innovation_z") if c in res]
+    stds = [c.replace("innovation", "predicted_std") for c in cols]
+    return ResidualStream("probe_accel", t, res[cols].to_numpy(), res[stds].to_numpy(),
+                          [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
+
+
+def wind_residual(wind: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """1 Hz times and (u, v, w) departures from the smooth wind (see module docstring)."""
+    good = (wind["qc_flags"].to_numpy() & 0b111111) == 0
+    w = wind[good]
+    t = w["gps_time_s"].to_numpy()
+    if t.size < 200:
+        return np.zeros(0), np.zeros((0, 3))
+    block = np.floor((t - t[0]) / WIND_BLOCK_S).astype(np.int64)
+    uniq, start, counts = np.unique(block, return_index=True, return_counts=True)
+    full = counts >= 0.8 * np.median(counts)
+    vals = w[["u_ms", "v_ms", "w_ms"]].to_numpy()
+    means = np.add.reduceat(vals, start, axis=0) / counts[:, None]
+    tb = np.add.reduceat(t, start) / counts
+    tb, means = tb[full], means[full]
+    if tb.size < 20:
+        return np.zeros(0), np.zeros((0, 3))
+    n_int = max(int((tb[-1] - tb[0]) // WIND_KNOT_S), 0)
+    inner = np.linspace(tb[0], tb[-1], n_int + 2)[1:-1]
+    k = 3
+    knots = np.r_[[tb[0]] * (k + 1), inner, [tb[-1]] * (k + 1)]
+    smooth = np.column_stack([make_lsq_spline(tb, means[:, j], knots, k)(tb) for j in range(3)])
+    return tb, means - smooth
+
+
+def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
+                std: np.ndarray | None = None) -> ResidualStream:
+    t, r = wind_residual(wind)
+    if std is None:
+        # Robust spread (MAD) of the departures, per component.
+        std = 1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0) if r.size else \
+            np.ones(3)
+    return ResidualStream("wind", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
+                          manoeuvre_context(nav, t), rate_hz=1.0 / WIND_BLOCK_S,
+                          meta={"std": np.asarray(std).tolist()})
+
+
+def temperature_stream(res: pd.DataFrame, std_c: float | None = None) -> ResidualStream:
+    t = res["gps_time_s"].to_numpy()
+    r = res[["residual_c"]].to_numpy()
+    if std_c is None:
+        std_c = float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else 0.01
+        std_c = max(std_c, 1e-3)
+    return ResidualStream("temperature", t, r, np.full(r.shape, std_c), ["t"], None,
+                          rate_hz=20.0, meta={"std": std_c})
+
+
+def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStream]:
+    """Every residual stream a processed FlightState offers."""
+    fixed_std = fixed_std or {}
+    nav = state.products.get("navigation")
+    out = {}
+    res = state.residuals
+    if "filter1_innovations" in res and len(res["filter1_innovations"]):
+        out["gps_velocity"] = gps_velocity_stream(res["filter1_innovations"], nav)
+    if "filter2_innovations" in res and len(res["filter2_innovations"]):
+        out["carrier_phase"] = carrier_phase_stream(res["filter2_innovations"], nav)
+    if "flex_innovations" in res and len(res["flex_innovations"]):
+        out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav)
+    if "wind" in state.products:
+        ws = wind_stream(state.products["wind"], nav, fixed_std.get("wind"))
+        if ws.values.size:
+            out["wind"] = ws
+    if "temperature_calibration" in res and len(res["temperature_calibration"]):
+        out["temperature"] = temperature_stream(res["temperature_calibration"],
+                                                fixed_std.get("temperature"))
+    return out
