@@ -66,6 +66,15 @@ class Candidate:
     #: (config) -> config with a model option switched on; probed as a parameter "on"
     #: (eps = 1), and the continuous parameters are then nudged from the switched-on model
     prepare: Any = None
+    #: (model estimates dict) -> parameters, for effects added as states the model then
+    #: estimates itself (its own estimate is better than one Gauss-Newton step)
+    model_estimate: Any = None
+    #: largest physically plausible |value| per parameter: an estimate beyond it means the
+    #: residual's structure is not this effect, however well it correlates
+    bounds: dict = field(default_factory=dict)
+
+    def plausible(self, values: dict) -> bool:
+        return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
 
     def names(self) -> list[str]:
         return (["on"] if self.prepare else []) + list(self.parameters)
@@ -146,18 +155,27 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
 
 
 def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
-    """Streams whose residuals still fail a test, and where the failure lives."""
+    """Streams whose residuals still fail, and where the failure lives.
+
+    A stream with a predicted covariance (filter innovations) fails when its NIS is well
+    above what the filter predicts; any stream fails when its mean is significantly off zero
+    (standard error from the effective sample size). Colour alone is not a failure here:
+    residuals of smoothed processes and of the air's own turbulence are coloured by nature;
+    it is named in the description where a failure is reported.
+    """
     out = []
     for name, st in run.streams.items():
         t = stream_tests(st)
         nis = t["nis"]
-        bad_nis = nis and nis["p_value"] < p_floor and nis["mean_nis"] > 1.5 * nis["expected"]
-        colored = [c for c, v in t["components"].items()
-                   if v["ljung_box"]["p_value"] < p_floor]
+        predicted = "std" not in st.meta
+        bad_nis = predicted and nis and nis["p_value"] < p_floor and \
+            nis["mean_nis"] > 2.0 * nis["expected"]
         biased = [c for c, v in t["components"].items()
                   if v["mean"] and v["mean"]["p_value"] < p_floor]
-        if not (bad_nis or colored or biased):
+        if not (bad_nis or biased):
             continue
+        colored = [c for c, v in t["components"].items()
+                   if v["ljung_box"]["p_value"] < p_floor]
         where = t["by_manoeuvre"][0]["manoeuvre"] if t["by_manoeuvre"] else "whole record"
         bands = []
         for c, v in t["components"].items():
@@ -167,18 +185,26 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
         desc = []
         if bad_nis:
             desc.append(f"NIS {nis['mean_nis']:.2f} for {nis['expected']:.0f} expected")
+        if biased:
+            means = ", ".join(f"{c} {t['components'][c]['mean']['mean']:+.2f} std"
+                              for c in biased)
+            desc.append(f"biased ({means})")
         if colored:
             desc.append(f"coloured ({', '.join(colored)})")
-        if biased:
-            desc.append(f"biased ({', '.join(biased)})")
         extra = f"; excess power in {', '.join(bands[:3])}" if bands else ""
-        out.append({"stream": name, "description": "; ".join(desc), "where": where + extra})
+        out.append({"stream": name, "description": "; ".join(desc), "where": where + extra,
+                    "note": "structure that no catalogued effect explains"})
     return out
 
 
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
-                min_explained: float = 0.005, max_iterations: int = 6) -> dict:
-    """Run the loop (see module docstring); returns the diagnosis document."""
+                min_explained: float = 0.005, max_iterations: int = 6,
+                on_iteration=None) -> dict:
+    """Run the loop (see module docstring); returns the diagnosis document.
+
+    ``on_iteration(iteration, run_before, run_after)`` is called after each addition (for
+    figures).
+    """
     run = chain.run(config)
     iterations, tested_log = [], []
     for it in range(max_iterations):
@@ -194,9 +220,11 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         ranked = sorted(results, key=lambda r: -r[1].explained_rss)
         tested_log.append([{"effect": c.name, "statistic": r.statistic, "p_value": r.p_value,
                             "explained_fraction": r.explained_fraction,
-                            "parameters": r.parameters} for c, r, _ in ranked])
+                            "parameters": r.parameters, "plausible": c.plausible(r.parameters)}
+                           for c, r, _ in ranked])
         significant = [(c, r, s) for c, r, s in ranked
-                       if r.p_value < threshold and r.explained_fraction >= min_explained]
+                       if r.p_value < threshold and r.explained_fraction >= min_explained
+                       and c.plausible(r.parameters)]
         log.info("diagnosis iteration", extra={
             "iteration": it, "candidates": len(results),
             "significant": [c.name for c, _, _ in significant]})
@@ -205,6 +233,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         cand, res, sens = significant[0]
         conf = [{"effect": c.name, **confounding(sens, s)} for c, _, s in significant[1:4]]
         before = summarise(run)
+        run_before = run
         config, run, res = refine(chain, config, cand, res)
         iterations.append({
             "effect": cand.name,
@@ -219,11 +248,28 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "before": before,
             "after": summarise(run),
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
+            "streams": cand.streams,
         })
+        if cand.model_estimate is not None and iterations[-1]["in_model_estimate"] is not None:
+            iterations[-1]["score_estimate"] = dict(res.parameters)
+            iterations[-1]["parameters"] = cand.model_estimate(
+                iterations[-1]["in_model_estimate"])
+        if on_iteration is not None:
+            on_iteration(iterations[-1], run_before, run)
+    left = unexplained(run)
+    for row in (tested_log[-1] if tested_log else []):
+        if row["p_value"] < alpha and not row["plausible"]:
+            left.append({"stream": ", ".join(next(c.streams for c in catalogue
+                                                   if c.name == row["effect"])),
+                         "description": f"correlates with the signature of {row['effect']} "
+                                        f"(p = {row['p_value']:.2g}) but only at an "
+                                        f"implausible value {row['parameters']}",
+                         "where": "whole record",
+                         "note": "structure that no catalogued effect explains"})
     return {
         "iterations": iterations,
         "tested": tested_log,
-        "unexplained": unexplained(run),
+        "unexplained": left,
         "final_model": getattr(config, "model", None),
         "alpha": alpha,
     }

@@ -68,14 +68,42 @@ def carrier_phase_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> Residua
 def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
     t = res["gps_time_s"].to_numpy()
     cols = [c for c in ("innovation_x", "innovation_y", "innovation_z") if c in res]
-    stds = [c.replace("innovation", "predicted_std") for c in cols]
+    stds = [c.replace("innovation_", "innovation_std_") for c in cols]
     return ResidualStream("probe_accel", t, res[cols].to_numpy(), res[stds].to_numpy(),
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
+def rigid_probe_accel_stream(state, std: np.ndarray | None = None) -> ResidualStream | None:
+    """Probe accelerometers minus what a rigid wing's probe would sense (Eq. 50, d = 0).
+
+    The stream the flexure candidate is tested in when the model has no flexure: the
+    bending mode's acceleration is left here. High-passed over 2 s, because a constant
+    accelerometer bias is not flexure and the flexure filter estimates it separately.
+    """
+    from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
+
+    if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
+        return None
+    inp = flex_inputs(state, FlexOptions())
+    r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
+    r, t = r[inp.ok], inp.t[inp.ok]
+    n = 80  # 2 s at 40 Hz
+    if t.size <= 2 * n:
+        return None
+    smooth = np.column_stack([np.convolve(r[:, j], np.ones(n) / n, mode="same")
+                              for j in range(3)])
+    r, t = (r - smooth)[n:-n], t[n:-n]
+    if std is None:
+        std = np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-3)
+    return ResidualStream("probe_accel", t, r, np.broadcast_to(std, r.shape).copy(),
+                          ["x", "y", "z"], None, rate_hz=40.0,
+                          meta={"std": np.asarray(std).tolist()})
+
+
 def wind_residual(wind: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """1 Hz times and (u, v, w) departures from the smooth wind (see module docstring)."""
-    good = (wind["qc_flags"].to_numpy() & 0b111111) == 0
+    good = ((wind["qc_flags"].to_numpy() & 0b111111) == 0) & np.all(
+        np.isfinite(wind[["u_ms", "v_ms", "w_ms"]].to_numpy()), axis=1)
     w = wind[good]
     t = w["gps_time_s"].to_numpy()
     if t.size < 200:
@@ -93,7 +121,8 @@ def wind_residual(wind: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     inner = np.linspace(tb[0], tb[-1], n_int + 2)[1:-1]
     k = 3
     knots = np.r_[[tb[0]] * (k + 1), inner, [tb[-1]] * (k + 1)]
-    smooth = np.column_stack([make_lsq_spline(tb, means[:, j], knots, k)(tb) for j in range(3)])
+    smooth = np.column_stack([make_lsq_spline(tb, means[:, j], knots, k)(tb) for j in range(2)]
+                             + [np.zeros(tb.size)])
     return tb, means - smooth
 
 
@@ -107,6 +136,64 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
     return ResidualStream("wind", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
                           manoeuvre_context(nav, t), rate_hz=1.0 / WIND_BLOCK_S,
                           meta={"std": np.asarray(std).tolist()})
+
+
+WIND_HF_WINDOW_S = 0.5
+
+
+def wind_hf_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
+                   std: np.ndarray | None = None) -> ResidualStream:
+    """The 20 Hz wind minus its 0.5 s running mean: what lies above ~2 Hz (flexure band)."""
+    good = ((wind["qc_flags"].to_numpy() & 0b111111) == 0) & np.all(
+        np.isfinite(wind[["u_ms", "v_ms", "w_ms"]].to_numpy()), axis=1)
+    w = wind[good]
+    t = w["gps_time_s"].to_numpy()
+    vals = w[["u_ms", "v_ms", "w_ms"]].to_numpy()
+    n = max(int(round(WIND_HF_WINDOW_S * 20.0)), 1)
+    kernel = np.ones(n) / n
+    smooth = np.column_stack([np.convolve(vals[:, j], kernel, mode="same") for j in range(3)])
+    r = (vals - smooth)[n:-n]
+    t = t[n:-n]
+    if std is None:
+        std = 1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0) if r.size else \
+            np.ones(3)
+    return ResidualStream("wind_hf", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
+                          manoeuvre_context(nav, t), rate_hz=20.0,
+                          meta={"std": np.asarray(std).tolist()})
+
+
+def temperature_level_stream(temp: pd.DataFrame, segments: list[dict],
+                             std_c: float | None = None) -> ResidualStream | None:
+    """Static temperature on constant-altitude legs minus a per-leg line in altitude.
+
+    With the right recovery factor and lag correction the air's temperature on a level
+    leg depends on nothing but the small altitude wander; what changes with airspeed is
+    left here.
+    """
+    t = temp["gps_time_s"].to_numpy()
+    ts = temp["static_temperature_c"].to_numpy()
+    alt = temp["alt_m"].to_numpy()
+    good = (temp["qc_flags"].to_numpy() & 0b111111) == 0
+    parts_t, parts_r = [], []
+    for seg in segments:
+        sel = good & (t >= seg["start_s"]) & (t <= seg["end_s"]) & np.isfinite(ts)
+        if sel.sum() < 100:
+            continue
+        a = np.column_stack([np.ones(sel.sum()), alt[sel] - alt[sel].mean()])
+        coef, *_ = np.linalg.lstsq(a, ts[sel], rcond=None)
+        # 1 s means: the correction's noise is band-limited to ~1 Hz anyway.
+        tt, rr = t[sel], ts[sel] - a @ coef
+        k = np.floor(tt - tt[0]).astype(np.int64)
+        _, start, cnt = np.unique(k, return_index=True, return_counts=True)
+        parts_t.append(np.add.reduceat(tt, start) / cnt)
+        parts_r.append(np.add.reduceat(rr, start) / cnt)
+    if not parts_t:
+        return None
+    tt, rr = np.concatenate(parts_t), np.concatenate(parts_r)[:, None]
+    if std_c is None:
+        std_c = max(float(1.4826 * np.median(np.abs(rr - np.median(rr)))), 1e-3)
+    return ResidualStream("temperature_level", tt, rr, np.full(rr.shape, std_c), ["t"], None,
+                          rate_hz=1.0, meta={"std": std_c})
 
 
 def temperature_stream(res: pd.DataFrame, std_c: float | None = None) -> ResidualStream:
@@ -131,10 +218,20 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
         out["carrier_phase"] = carrier_phase_stream(res["filter2_innovations"], nav)
     if "flex_innovations" in res and len(res["flex_innovations"]):
         out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav)
+    elif not state.config.models("wing_flex"):
+        pa = rigid_probe_accel_stream(state, fixed_std.get("probe_accel"))
+        if pa is not None:
+            out["probe_accel"] = pa
     if "wind" in state.products:
         ws = wind_stream(state.products["wind"], nav, fixed_std.get("wind"))
         if ws.values.size:
             out["wind"] = ws
+    segments = state.report.get("temperature", {}).get("calibration_segments") or []
+    if "temperature" in state.products and segments:
+        tl = temperature_level_stream(state.products["temperature"], segments,
+                                      fixed_std.get("temperature_level"))
+        if tl is not None:
+            out["temperature_level"] = tl
     if "temperature_calibration" in res and len(res["temperature_calibration"]):
         out["temperature"] = temperature_stream(res["temperature_calibration"],
                                                 fixed_std.get("temperature"))

@@ -1,0 +1,152 @@
+"""``flightmet diagnose``: the closed loop on every flight of an input, with its report.
+
+Per flight ``REPORT_DIR/FLIGHT_ID/diagnosis.json`` (spec/interface.md) and ``report.html``
+with one figure per iteration (the residuals the effect was found in, before and after).
+When the input is a simulated drive (``DIR/drive`` beside ``DIR/truth``) or ``truth_dir`` is
+given, every iteration also carries the true errors before and after.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from processing.config import AircraftConfig, load_aircraft, reference_aircraft
+from processing.diagnostics.catalogue import catalogue
+from processing.diagnostics.flight_chain import FlightChain
+from processing.diagnostics.loop import closed_loop
+from processing.ingest.flights import ingest
+from processing.provenance import PROCESSING_VERSION, write_json_atomic
+
+log = logging.getLogger(__name__)
+
+
+def find_truth(input_paths, flight_id: str, truth_dir: str | Path | None) -> pd.DataFrame | None:
+    """The truth trajectory of a simulated flight, if there is one."""
+    roots = [Path(truth_dir)] if truth_dir else []
+    for p in ([input_paths] if isinstance(input_paths, (str, Path)) else input_paths):
+        p = Path(p)
+        roots += [p.parent / "truth", p / "truth", p.parent.parent / "truth"]
+    for root in roots:
+        f = root / flight_id / "trajectory.parquet"
+        if f.exists():
+            return pd.read_parquet(f)
+    return None
+
+
+def _figure(state_before, state_after, it: dict, path: Path) -> None:
+    """Normalised residuals of the effect's first stream before and after."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    streams = [s for s in it.get("streams", []) if s in state_before.streams]
+    if not streams:
+        return
+    name = streams[0]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    for ax, run, label in ((axes[0], state_before, "before"), (axes[1], state_after, "after")):
+        st = run.streams.get(name)
+        if st is None:
+            continue
+        t = (st.time_s - st.time_s[0]) / 60.0
+        for k, comp in enumerate(st.components):
+            ax.plot(t, st.normalised[:, k], lw=0.5, label=comp)
+        ax.set_ylabel(f"{name} / std ({label})")
+        ax.legend(loc="upper right", fontsize=7)
+    axes[1].set_xlabel("minutes")
+    fig.suptitle(f"{it['effect']}: {it['signature']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
+    return html.escape(str(v))
+
+
+def write_html(doc: dict, folder: Path) -> Path:
+    """A human-readable page of one flight's diagnosis."""
+    rows = []
+    for k, it in enumerate(doc["iterations"], 1):
+        te_b = it["before"].get("true_error", {})
+        te_a = it["after"].get("true_error", {})
+        te = "".join(f"<li>{html.escape(m)}: {_fmt(te_b.get(m))} &rarr; {_fmt(te_a.get(m))}</li>"
+                      for m in te_b)
+        fig = f"iteration_{k}.png"
+        img = f'<img src="{fig}" width="720">' if (folder / fig).exists() else ""
+        rows.append(
+            f"<h2>{k}. {html.escape(it['effect'])}</h2><p>{html.escape(it['signature'])}</p>"
+            f"<p>estimate {_fmt(it['parameters'])} &plusmn; {_fmt(it['uncertainty'])}; "
+            f"LM statistic {it['statistic']:.1f} (p = {it['p_value']:.2g}, threshold "
+            f"{it['threshold']:.2g}); explains {100 * it['explained_fraction']:.1f} % of the "
+            f"residual power</p><ul>{te}</ul>{img}")
+    left = "".join(f"<li><b>{html.escape(u['stream'])}</b>: {html.escape(u['description'])} "
+                   f"({html.escape(u['where'])})</li>" for u in doc["unexplained"]) or \
+        "<li>nothing significant left in any stream</li>"
+    page = (f"<html><head><meta charset='utf-8'><title>diagnosis {doc['flight_id']}</title>"
+            f"</head><body><h1>Closed-loop diagnosis, flight {doc['flight_id']}</h1>"
+            f"<p>processing {doc['processing_version']}; false-alarm level "
+            f"{doc['alpha']} per iteration</p>{''.join(rows) or '<p>no effect was added</p>'}"
+            f"<h2>Left unexplained</h2><ul>{left}</ul></body></html>")
+    path = folder / "report.html"
+    path.write_text(page)
+    return path
+
+
+def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
+                    folder: Path, alpha: float = 0.01, candidates=None) -> dict:
+    """The loop on one flight; writes diagnosis.json, report.html and figures."""
+    chain = FlightChain(flight, truth)
+    folder.mkdir(parents=True, exist_ok=True)
+    figures = []
+
+    def draw(it, before, after):
+        figures.append(folder / f"iteration_{len(figures) + 1}.png")
+        _figure(before, after, it, figures[-1])
+
+    doc = closed_loop(chain, config, candidates or catalogue(), alpha=alpha, on_iteration=draw)
+    doc = {"flight_id": flight.flight_id, "processing_version": PROCESSING_VERSION,
+           "truth_available": truth is not None, "chain_runs": chain.runs, **doc}
+    write_json_atomic(_clean(doc), folder / "diagnosis.json")
+    write_html(doc, folder)
+    return doc
+
+
+def _clean(obj):
+    """JSON-safe copy (NaN -> None, numpy -> python)."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if not np.isfinite(obj) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    return obj
+
+
+def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
+             alpha: float = 0.01) -> list[dict]:
+    """Run the loop on every flight of an input (see module docstring)."""
+    cfg = (reference_aircraft() if aircraft is None else
+           aircraft if isinstance(aircraft, AircraftConfig) else load_aircraft(aircraft))
+    result = ingest(input_paths, bus_path=cfg.dbc, min_latency_s=cfg.gps_min_latency_ms / 1e3)
+    docs = []
+    for flight in result.flights:
+        truth = find_truth(input_paths, flight.flight_id, truth_dir)
+        log.info("diagnosing", extra={"flight": flight.flight_id, "truth": truth is not None})
+        docs.append(diagnose_flight(flight, cfg, truth, Path(report_dir) / flight.flight_id,
+                                    alpha))
+    return docs

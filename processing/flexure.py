@@ -1,0 +1,551 @@
+"""Wing-flexure Kalman filter (Foster & Chan 2012, section 5, Eqs. 43-58) as a chain stage.
+
+The probe's accelerometer triad (40 Hz, probe frame) is reconciled with the IMU's specific
+force (body frame) through the flexing-wing kinematics of Eq. 50::
+
+    a2 = eta + (I + mu) C21(v0 + dv) [f1 + d'' n + 2 w x (d' n)
+                                      + w' x (r12 + d n) + w x w x (r12 + d n)]
+
+where ``f1`` is the IMU's specific force (it stands for ``C1e r0'' - g C1e e3``), ``n`` the
+upward unit normal of the starboard wing plane (body axes, ``(0, -sin 6.5 deg, -cos 6.5 deg)``
+for the reference dihedral; the wind stage uses the same vector), ``r12`` the probe position
+and ``C21`` the roll of Eq. 52 (``processing.frames.roll_matrix``).
+
+State (Eq. 53), in this order::
+
+    0 d      tip displacement along n (m, positive up)
+    1 d'     its rate (m/s)
+    2 d''    its acceleration (m/s^2)
+    3 dv     probe roll deflection (rad, Eq. 47)
+    4 gamma  dv per metre of d (rad/m, Eq. 57)
+    5-7      eta, the probe accelerometer biases relative to the IMU (m/s^2, Eq. 49)
+    8-13     the cross-axis angles of mu in the order of Eq. 26 / filter 1:
+             dpsi1, dtheta1, dpsi2, dphi2, dtheta3, dphi3 (rad)
+
+Transition: Eqs. 54-58. The accelerometers report the mean over the 25 ms before each
+sample, so d'' at step n is the mean tip acceleration over (t_{n-1}, t_n]: the process noise
+therefore enters d'' before it is integrated into d and d' (the discrete Wiener-process
+acceleration model, noise gain G = [dt^2/2, dt, 1]), which leaves d' free of the half-sample
+lag a post-integration noise would give. The noise on d'' is sized for the 4 Hz bending
+mode: a sinusoid of RMS acceleration ``sigma_a`` at ``mode_hz`` changes by about
+``2 pi mode_hz sigma_a dt`` per step, so the jerk density is ``q = (2 pi f sigma_a)^2 dt_nom``.
+With the defaults (6 m/s^2 at 4 Hz, about the tip acceleration in strong turbulence) the
+per-step change allowed, 3.8 m/s^2, is two orders above the accelerometer noise: the filter
+follows the measured tip acceleration within a sample and leaves the low frequencies to the
+virtual measurement. A damped-oscillator process model was not adopted: the measured
+acceleration already pins d'' every sample, so a mode model adds only a dependence on a
+frequency and damping that real wings change with fuel and speed.
+
+Measurements (section 5.2): the three probe accelerometers (EKF, linearised about the
+predicted state) and the virtual measurement ``d = 0`` with standard deviation
+``virtual_sigma_m``; its size (default 0.05 m) was set by experiment on the simulator's
+strongly turbulent leg (seed 7, truth navigation): at 0.05 m the mean displacement is
+0.4 mm and the estimated/true displacement amplitude is 1.04 (0.05-0.5 Hz), 0.98
+(0.5-2 Hz) and 0.96 (2-8 Hz), i.e. no damping of real motion down to about 0.07 Hz; at
+0.2-0.5 m the low band wanders (ratio 1.5-2.2, mean -2 to -9 mm) because a small bias
+error is then integrated into d for longer. Quasi-static deflections (a turn's load factor
+held for tens of seconds) are pulled to zero, as the paper's d = 0 intends.
+
+Angular rate ``w`` is the navigation product's body rate (``p_rads q_rads r_rads``, w_nb) when
+it exists, else the IMU gyros (which include the earth rate, 15 deg/h, negligible in these
+lever-arm terms). ``w'`` over each accelerometer window is the difference of the
+instantaneous rate at its two ends divided by the window: the exact window mean of w',
+which for window-averaged gyros is a central difference, followed by an optional
+Savitzky-Golay smoothing (``wdot_smoothing`` samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numba import njit
+from scipy import signal
+
+from processing import frames
+from processing.wind_product import DIHEDRAL_DEG, probe_position_m
+
+N_STATES = 14
+STATE_NAMES = ("d_m", "ddot_ms", "d2dot_ms2", "delta_v_rad", "gamma", "eta_x_ms2",
+               "eta_y_ms2", "eta_z_ms2", "dpsi1_rad", "dtheta1_rad", "dpsi2_rad",
+               "dphi2_rad", "dtheta3_rad", "dphi3_rad")
+CROSS_AXIS_NAMES = STATE_NAMES[8:]
+ACCEL_PERIOD_S = 1.0 / 40.0
+
+
+@dataclass
+class FlexOptions:
+    """Tuning of the flexure filter (SI units; see the module docstring for the choices)."""
+
+    mode_hz: float = 4.0  # first bending mode the d'' noise is sized for
+    sigma_a_ms2: float = 6.0  # RMS tip acceleration the d'' noise allows at mode_hz
+    virtual_sigma_m: float = 0.05  # std of the virtual measurement d = 0
+    accel_sigma_ms2: tuple = (0.05, 0.05, 0.05)  # probe accel noise incl. w' noise (x, y, z)
+    bias_sigma0_ms2: float = 0.1  # initial std of eta (10 mg: MEMS triad and IMU together)
+    bias_rw_ms2_sqrt_s: float = 1e-5  # bias drift
+    cross_sigma0_rad: float = 5e-3
+    cross_rw_rad_sqrt_s: float = 1e-7
+    dv_sigma0_rad: float = 1e-3  # an offset of dv is a y bias until the aircraft manoeuvres
+    dv_rw_rad_sqrt_s: float = 1e-4  # torsion the model leaves out
+    gamma0_rad_m: float = 0.0
+    gamma_sigma0_rad_m: float = 0.3  # uniform cantilever: 1.5 / semi-span = 0.16 rad/m
+    gamma_rw_rad_m_sqrt_s: float = 1e-5
+    wdot_smoothing: int = 1  # Savitzky-Golay window (samples, odd) on w'; 1 = none
+    match_noise: bool = True  # second pass with accel noise matched to the innovations
+    accel_sigma_floor_ms2: float = 0.01
+    nominal_rate_hz: float = 40.0
+
+    @property
+    def q_jerk(self) -> float:
+        """Jerk noise density (m^2/s^5): the per-step change of a mode_hz sinusoid."""
+        w = 2.0 * np.pi * self.mode_hz
+        return (w * self.sigma_a_ms2) ** 2 / self.nominal_rate_hz
+
+
+def wing_normal_body(dihedral_deg: float = DIHEDRAL_DEG) -> np.ndarray:
+    """Upward unit normal n of the starboard wing plane in body axes (Eq. 44)."""
+    g = np.radians(dihedral_deg)
+    return np.array([0.0, -np.sin(g), -np.cos(g)])
+
+
+# ------------------------------------------------------------------ the compiled filter
+
+
+@njit(cache=True)
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def _f_rows(m, dt, gam, dd):
+    """m <- F m for the transition Jacobian of Eqs. 54-57 (rows 3, 0, 1 change)."""
+    h = 0.5 * dt * dt
+    n = m.shape[1]
+    for j in range(n):
+        m1, m2 = m[1, j], m[2, j]
+        m[3, j] = m[3, j] + gam * dt * m1 + gam * h * m2 + dd * m[4, j]
+        m[0, j] = m[0, j] + dt * m1 + h * m2
+        m[1, j] = m1 + dt * m2
+
+
+@njit(cache=True)
+def _f_cols(m, dt, gam, dd):
+    """m <- m F^T (columns 3, 0, 1 change)."""
+    h = 0.5 * dt * dt
+    n = m.shape[0]
+    for i in range(n):
+        m1, m2 = m[i, 1], m[i, 2]
+        m[i, 3] = m[i, 3] + gam * dt * m1 + gam * h * m2 + dd * m[i, 4]
+        m[i, 0] = m[i, 0] + dt * m1 + h * m2
+        m[i, 1] = m1 + dt * m2
+
+
+@njit(cache=True)
+def predict(x, p, dt, q_jerk, q_rw):
+    """Eqs. 54-58 on the state and the covariance (EKF), noise entering d'' first."""
+    gam = x[4]
+    dd = x[1] * dt + 0.5 * x[2] * dt * dt
+    _f_rows(p, dt, gam, dd)
+    _f_cols(p, dt, gam, dd)
+    x[0] += dd
+    x[1] += x[2] * dt
+    x[3] += gam * dd
+    g = np.zeros(x.size)
+    g[0] = 0.5 * dt * dt
+    g[1] = dt
+    g[2] = 1.0
+    g[3] = gam * g[0]
+    qj = q_jerk * dt
+    for i in range(4):
+        for j in range(4):
+            p[i, j] += qj * g[i] * g[j]
+    for i in range(3, x.size):
+        p[i, i] += q_rw[i] * dt
+
+
+@njit(cache=True)
+def measurement(x, f1, w, wd, r, nv, v0, h):
+    """Predicted probe accelerometer output (Eq. 50) and its Jacobian ``h`` (3 x 14)."""
+    d, d1, d2 = x[0], x[1], x[2]
+    rr = r + d * nv
+    wxn = np.empty(3)
+    wxrr = np.empty(3)
+    t1 = np.empty(3)
+    t2 = np.empty(3)
+    _cross(w, nv, wxn)
+    _cross(w, rr, wxrr)
+    _cross(wd, rr, t1)
+    _cross(w, wxrr, t2)
+    u = f1 + d2 * nv + 2.0 * d1 * wxn + t1 + t2
+    _cross(wd, nv, t1)
+    _cross(w, wxn, t2)
+    du_d = t1 + t2
+    ang = v0 + x[3]
+    c, s = np.cos(ang), np.sin(ang)
+    mu = np.zeros((3, 3))
+    mu[0, 1], mu[0, 2] = x[8], -x[9]
+    mu[1, 0], mu[1, 2] = -x[10], x[11]
+    mu[2, 0], mu[2, 1] = x[12], -x[13]
+    b = np.array([u[0], c * u[1] + s * u[2], -s * u[1] + c * u[2]])
+    cols = np.empty((4, 3))
+    for k in range(3):
+        src = du_d if k == 0 else (2.0 * wxn if k == 1 else nv)
+        cols[k, 0] = src[0]
+        cols[k, 1] = c * src[1] + s * src[2]
+        cols[k, 2] = -s * src[1] + c * src[2]
+    cols[3, 0] = 0.0
+    cols[3, 1] = -s * u[1] + c * u[2]
+    cols[3, 2] = -c * u[1] - s * u[2]
+    h[:, :] = 0.0
+    for k in range(4):
+        for i in range(3):
+            acc = cols[k, i]
+            for j in range(3):
+                acc += mu[i, j] * cols[k, j]
+            h[i, k] = acc
+    a = x[5:8] + b + mu @ b
+    for i in range(3):
+        h[i, 5 + i] = 1.0
+    h[0, 8], h[0, 9] = b[1], -b[2]
+    h[1, 10], h[1, 11] = -b[0], b[2]
+    h[2, 12], h[2, 13] = b[0], -b[1]
+    return a
+
+
+@njit(cache=True)
+def _quad(p, hrow, ph):
+    """ph <- P h; returns h^T P h (loops: no temporaries in the per-sample path)."""
+    m = hrow.size
+    acc = 0.0
+    for i in range(m):
+        v = 0.0
+        for j in range(m):
+            v += p[i, j] * hrow[j]
+        ph[i] = v
+        acc += hrow[i] * v
+    return acc
+
+
+@njit(cache=True)
+def scalar_update(x, p, hrow, nu, r, ph):
+    """One scalar Kalman update (``ph`` is scratch); returns the innovation variance used."""
+    s = _quad(p, hrow, ph) + r
+    m = x.size
+    for i in range(m):
+        x[i] += ph[i] / s * nu
+    for i in range(m):
+        ki = ph[i] / s
+        for j in range(m):
+            p[i, j] -= ki * ph[j]
+    return s
+
+
+@njit(cache=True)
+def run_filter(t, z, ok, f1, w, wd, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, r_virt):
+    """The forward EKF over all samples (the per-sample loop of section 5).
+
+    Returns (states (N, 14), state std (N, 14), innovations (N, 4) of the x, y, z probe
+    accelerometers and the virtual measurement, their predicted std (N, 4), final P).
+    The vector measurement is processed as sequential scalar updates linearised once at
+    the predicted state, which is the batch EKF update; innovations and their std are
+    the batch ones (before any of the step's updates).
+    """
+    n = t.size
+    m = x0.size
+    x = x0.copy()
+    p = p0.copy()
+    xs = np.empty((n, m))
+    sd = np.empty((n, m))
+    nu_out = np.full((n, 4), np.nan)
+    std_out = np.full((n, 4), np.nan)
+    h = np.zeros((3, m))
+    hv = np.zeros(m)
+    hv[0] = 1.0
+    ph = np.empty(m)
+    xp = np.empty(m)
+    for k in range(n):
+        if k > 0:
+            predict(x, p, t[k] - t[k - 1], q_jerk, q_rw)
+        if ok[k]:
+            xp[:] = x
+            a = measurement(x, f1[k], w[k], wd[k], r, nv, v0, h)
+            for i in range(3):
+                nu_out[k, i] = z[k, i] - a[i]
+                std_out[k, i] = np.sqrt(_quad(p, h[i], ph) + r_acc[i])
+            nu_out[k, 3] = -x[0]
+            std_out[k, 3] = np.sqrt(p[0, 0] + r_virt)
+            for i in range(3):
+                nu = nu_out[k, i]
+                for j in range(m):
+                    nu -= h[i, j] * (x[j] - xp[j])
+                scalar_update(x, p, h[i], nu, r_acc[i], ph)
+            scalar_update(x, p, hv, -x[0], r_virt, ph)
+            for i in range(m):
+                for j in range(i + 1, m):
+                    v = 0.5 * (p[i, j] + p[j, i])
+                    p[i, j] = v
+                    p[j, i] = v
+        xs[k] = x
+        for i in range(m):
+            sd[k, i] = np.sqrt(max(p[i, i], 0.0))
+    return xs, sd, nu_out, std_out, p
+
+
+# ------------------------------------------------------------------ inputs
+
+
+@dataclass
+class FlexInputs:
+    """Per-accelerometer-sample inputs of the filter (SI, body axes unless stated)."""
+
+    t: np.ndarray  # sample time: GPS time of the stamp less the known ADP offset (s)
+    z: np.ndarray  # probe accelerometers, probe frame (m/s^2)
+    ok: np.ndarray  # sample usable
+    f1: np.ndarray  # IMU specific force at t (window mean, m/s^2)
+    w: np.ndarray  # body rate over the window (rad/s)
+    wd: np.ndarray  # window mean of the angular acceleration (rad/s^2)
+    rate_source: str
+    r: np.ndarray  # probe position, body axes (m)
+    v0: float  # probe accelerometer roll at rest (rad, Eq. 47)
+
+
+def _rate_at(ts: np.ndarray, ws: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, ts, ws[:, i]) for i in range(3)])
+
+
+def window_rates(ts: np.ndarray, ws: np.ndarray, t: np.ndarray, period: float,
+                 smoothing: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Mean rate and mean angular acceleration over each window (t - period, t].
+
+    ``ws`` are instantaneous rates at ``ts`` (rad/s); the window mean of w' is exactly
+    (w(t) - w(t - period)) / period, the smoothing differentiator of section 5.
+    """
+    w_end = _rate_at(ts, ws, t)
+    w_start = _rate_at(ts, ws, t - period)
+    wd = (w_end - w_start) / period
+    if smoothing > 1 and t.size > smoothing:
+        wd = signal.savgol_filter(wd, smoothing, 2, axis=0)
+    return 0.5 * (w_end + w_start), wd
+
+
+def _known_ms(config, effect: str, key: str) -> float:
+    k = config.known(effect)
+    return float(k.get(key, 0.0)) if k else 0.0
+
+
+def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
+    """Probe accelerometers, IMU specific force and body rates at the probe sample times."""
+    acc = state.flight.streams["adp_accel"]
+    imu = state.flight.streams["imu"]
+    t = acc["gps_time_s"].to_numpy(float) - _known_ms(state.config, "adp_time_offset",
+                                                      "ms") / 1000.0
+    z = acc[["ax_ms2", "ay_ms2", "az_ms2"]].to_numpy(float)
+    ok = np.all(np.isfinite(z), axis=1)
+    if "status" in acc:
+        st = acc["status"].to_numpy().astype(np.int64)
+        ok &= ((st & 1) != 0) & ((st & 2) == 0)
+    ti = imu["gps_time_s"].to_numpy(float)
+    fi = imu[["ax_ms2", "ay_ms2", "az_ms2"]].to_numpy(float)
+    nav = state.products.get("navigation")
+    if nav is not None and all(f"accel_bias_{a}_ms2" in nav for a in "xyz"):
+        tn = nav["gps_time_s"].to_numpy(float)
+        fi = fi - np.column_stack([np.interp(ti, tn, nav[f"accel_bias_{a}_ms2"]) for a in "xyz"])
+    # Both triads report means over the 25 ms before their stamps: interpolating the IMU
+    # means to the probe stamps compares like with like.
+    f1 = _rate_at(ti, fi, t)
+    if nav is not None and all(c in nav for c in ("p_rads", "q_rads", "r_rads")):
+        ts = nav["gps_time_s"].to_numpy(float)
+        ws = nav[["p_rads", "q_rads", "r_rads"]].to_numpy(float)
+        source = "navigation w_nb"
+    else:
+        # Gyro window means belong to the middle of their window.
+        ts = ti - 0.5 * ACCEL_PERIOD_S
+        ws = np.radians(imu[["p_dps", "q_dps", "r_dps"]].to_numpy(float))
+        source = "imu gyros"
+    w, wd = window_rates(ts, ws, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
+    ok &= (t >= ti[0]) & (t <= ti[-1]) & (t - ACCEL_PERIOD_S >= ts[0]) & (t <= ts[-1])
+    return FlexInputs(t, z, ok, f1, w, wd, source, probe_position_m(state.config),
+                      float(np.radians(state.config.probe.accel_roll_deg)))
+
+
+# ------------------------------------------------------------------ running it
+
+
+def matched_noise(nu: np.ndarray, nu_std: np.ndarray, r_acc: np.ndarray,
+                  floor_ms2: float) -> np.ndarray:
+    """Accelerometer noise variances from the innovations of a first pass (m^2/s^4).
+
+    Covariance matching: the innovation variance is H P H^T + R, so R = var(nu) - H P H^T.
+    Noisy body rates (filter-1 or raw gyros) put their w' noise times the 8.9 m lever arm
+    into these channels, which a fixed R cannot know; the first 10 s are left out while
+    the biases settle.
+    """
+    skip = min(400, nu.shape[0] // 4)
+    v = nu[skip:]
+    hph = nu_std[skip:] ** 2 - r_acc[None, :]
+    est = np.nanmean(v**2, axis=0) - np.nanmean(hph, axis=0)
+    return np.maximum(est, floor_ms2**2)
+
+
+def initial_state(inp: FlexInputs, r: np.ndarray, nv: np.ndarray, v0: float,
+                  opts: FlexOptions) -> tuple[np.ndarray, np.ndarray]:
+    """x0 (eta from the first second, so the start does not ring) and diagonal P0."""
+    x0 = np.zeros(N_STATES)
+    x0[4] = opts.gamma0_rad_m
+    good = np.flatnonzero(inp.ok)[:40]
+    if good.size:
+        h = np.zeros((3, N_STATES))
+        resid = [inp.z[k] - measurement(x0, inp.f1[k], inp.w[k], inp.wd[k], r, nv, v0, h)
+                 for k in good]
+        x0[5:8] = np.mean(resid, axis=0)
+    sig = np.zeros(N_STATES)
+    sig[0], sig[1], sig[2] = 0.2, 0.5, 10.0
+    sig[3] = opts.dv_sigma0_rad
+    sig[4] = opts.gamma_sigma0_rad_m
+    sig[5:8] = opts.bias_sigma0_ms2
+    sig[8:] = opts.cross_sigma0_rad
+    return x0, np.diag(sig**2)
+
+
+def random_walk_densities(opts: FlexOptions) -> np.ndarray:
+    """Per-second variance growth of the slowly varying states (Eq. 58 with noise)."""
+    q = np.zeros(N_STATES)
+    q[3] = opts.dv_rw_rad_sqrt_s**2
+    q[4] = opts.gamma_rw_rad_m_sqrt_s**2
+    q[5:8] = opts.bias_rw_ms2_sqrt_s**2
+    q[8:] = opts.cross_rw_rad_sqrt_s**2
+    return q
+
+
+@dataclass
+class FlexResult:
+    table: pd.DataFrame
+    innovations: pd.DataFrame
+    report: dict
+
+
+def estimate_flex(state, opts: FlexOptions | None = None) -> FlexResult:
+    """Run the flexure filter on a flight (see the module docstring)."""
+    opts = opts or FlexOptions()
+    inp = flex_inputs(state, opts)
+    r, v0 = inp.r, inp.v0
+    nv = wing_normal_body()
+    x0, p0 = initial_state(inp, r, nv, v0, opts)
+    r_acc = np.asarray(opts.accel_sigma_ms2, float) ** 2
+    args = (inp.t, inp.z, inp.ok, inp.f1, inp.w, inp.wd, r, nv, v0, x0, p0, opts.q_jerk,
+            random_walk_densities(opts))
+    xs, sd, nu, nu_std, _ = run_filter(*args, r_acc, opts.virtual_sigma_m**2)
+    if opts.match_noise and inp.ok.sum() > 400:
+        r_acc = matched_noise(nu[inp.ok, :3], nu_std[inp.ok, :3], r_acc,
+                              opts.accel_sigma_floor_ms2)
+        xs, sd, nu, nu_std, _ = run_filter(*args, r_acc, opts.virtual_sigma_m**2)
+    table = pd.DataFrame({"gps_time_s": inp.t})
+    for i, name in enumerate(STATE_NAMES[:8]):
+        table[name] = xs[:, i]
+    table["d_std_m"] = sd[:, 0]
+    table["ddot_std_ms"] = sd[:, 1]
+    innov = pd.DataFrame({"gps_time_s": inp.t})
+    for i, ax in enumerate(("x", "y", "z", "d")):
+        innov[f"innovation_{ax}"] = nu[:, i]
+        innov[f"innovation_std_{ax}"] = nu_std[:, i]
+    innov = innov[inp.ok].reset_index(drop=True)
+    return FlexResult(table, innov, flex_report(table, innov, xs, sd, inp, opts, r_acc))
+
+
+def mode_frequency_hz(t: np.ndarray, d: np.ndarray, band=(1.0, 15.0)) -> float | None:
+    """Frequency of the largest peak of the d spectrum inside ``band`` (Welch, Hz)."""
+    if d.size < 512:
+        return None
+    fs = 1.0 / np.median(np.diff(t))
+    f, p = signal.welch(d - np.mean(d), fs=fs, nperseg=min(1024, d.size))
+    sel = (f >= band[0]) & (f <= band[1])
+    return float(f[sel][np.argmax(p[sel])]) if sel.any() else None
+
+
+def rigid_probe_accel(inp: FlexInputs, r: np.ndarray, v0: float) -> np.ndarray:
+    """Eq. 50 with d = 0 and no sensor errors: what a rigid wing's probe would sense."""
+    wx = frames.skew(inp.w)
+    u = inp.f1 + frames.mat_vec(frames.skew(inp.wd), np.broadcast_to(r, inp.w.shape)) + \
+        frames.mat_vec(wx, frames.mat_vec(wx, np.broadcast_to(r, inp.w.shape)))
+    return frames.mat_vec(frames.roll_matrix(np.full(inp.t.size, v0)), u)
+
+
+def cross_axis_matrix(angles: np.ndarray) -> np.ndarray:
+    """mu of Eqs. 26 and 49 from (dpsi1, dtheta1, dpsi2, dphi2, dtheta3, dphi3), rad."""
+    a = np.asarray(angles, float)
+    return np.array([[0.0, a[0], -a[1]], [-a[2], 0.0, a[3]], [a[4], -a[5], 0.0]])
+
+
+def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
+    """What the filter attributes to the probe triad at the mean specific force (m/s^2).
+
+    In level flight eta, the cross-axis angles times f and a roll offset dv times g are
+    one offset per channel; their sum eta + mu C21 f + dv dC21/dv f is what the data fix.
+    """
+    f = np.mean(inp.f1[inp.ok], axis=0)
+    dv = float(np.mean(xs[inp.ok, 3]))
+    c = frames.roll_matrix(inp.v0)
+    s_, c_ = np.sin(inp.v0), np.cos(inp.v0)
+    dc = np.array([[0.0, 0.0, 0.0], [0.0, -s_, c_], [0.0, -c_, -s_]])
+    return xs[-1, 5:8] + cross_axis_matrix(xs[-1, 8:]) @ c @ f + dv * (dc @ f)
+
+
+def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,
+                r_acc: np.ndarray) -> dict:
+    """Summary for the flight report: displacement and velocity RMS, mode, biases."""
+    d = table["d_m"].to_numpy()
+    dd = table["ddot_ms"].to_numpy()
+    last = xs[-1]
+    rigid = inp.z - rigid_probe_accel(inp, inp.r, inp.v0) - last[5:8]
+    nis = {}
+    for ax in ("x", "y", "z", "d"):
+        v = (innov[f"innovation_{ax}"] / innov[f"innovation_std_{ax}"]).to_numpy()
+        nis[ax] = float(np.nanmean(v**2)) if v.size else None
+    return {
+        "modelled": True,
+        "samples": int(d.size),
+        "rate_source": inp.rate_source,
+        "tip_displacement_rms_m": float(np.sqrt(np.mean(d**2))),
+        "tip_displacement_mean_m": float(np.mean(d)),
+        "tip_velocity_rms_ms": float(np.sqrt(np.mean(dd**2))),
+        "probe_minus_rigid_rms_ms2": [float(v) for v in np.sqrt(np.mean(rigid[inp.ok]**2,
+                                                                          axis=0))],
+        "mode_frequency_hz": mode_frequency_hz(inp.t, d),
+        "gamma_rad_per_m": float(last[4]),
+        "gamma_std_rad_per_m": float(sd[-1, 4]),
+        "accel_bias_ms2": [float(v) for v in last[5:8]],
+        "accel_bias_std_ms2": [float(v) for v in sd[-1, 5:8]],
+        "apparent_bias_1g_ms2": [float(v) for v in apparent_bias_1g(xs, inp)],
+        "cross_axis_rad": {n: float(v) for n, v in zip(CROSS_AXIS_NAMES, last[8:], strict=True)},
+        "normalised_innovation_squared": nis,
+        "accel_sigma_used_ms2": [float(v) for v in np.sqrt(r_acc)],
+        "options": {"mode_hz": opts.mode_hz, "sigma_a_ms2": opts.sigma_a_ms2,
+                    "virtual_sigma_m": opts.virtual_sigma_m,
+                    "accel_sigma_ms2": list(opts.accel_sigma_ms2),
+                    "wdot_smoothing": opts.wdot_smoothing},
+    }
+
+
+def flex_stage(state, opts: FlexOptions | None = None) -> None:
+    """Chain stage: ``state.products['flex']``, ``residuals['flex_innovations']``, report.
+
+    Switched by ``[model] wing_flex``: when the configuration does not model it, no product
+    is made (the wind stage then flags ``no_flex_correction``).
+    """
+    streams = state.flight.streams
+    if not state.config.models("wing_flex"):
+        state.report["flex"] = {"modelled": False}
+        return
+    if streams.get("adp_accel") is None or streams.get("imu") is None or \
+            len(streams["adp_accel"]) < 2:
+        state.report["flex"] = {"modelled": True, "skipped": "no probe accelerometer or IMU"}
+        return
+    res = estimate_flex(state, opts)
+    state.products["flex"] = res.table
+    state.residuals["flex_innovations"] = res.innovations
+    state.report["flex"] = res.report
+
+

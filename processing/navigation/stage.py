@@ -1,0 +1,106 @@
+"""The navigation stage of the chain: filter 1, filter 2's attitude fixes, the smoother.
+
+Order (design brief, "The chain"):
+
+1. filter 1, forward, from the ingested IMU and GPS streams (pass 1);
+2. filter 2 on the carrier phase, with pass 1's 5 Hz attitude and covariances as its prior
+   (skipped, with a note in the report, when its module or the phase streams are missing,
+   or when ``state.products['attitude_fix']`` is already there, which is then used as is);
+3. filter 1 again with the valid fixes as roll and heading measurements (pass 2:
+   "fine-tune filter 1 in steady flight");
+4. the RTS smoother over the last pass.
+
+Writes ``state.products['navigation']`` (40 Hz, spec/interface.md columns plus ``p_rads
+q_rads r_rads`` = bias-corrected body rate w_nb at the sample time, ``wdot_x_rads2
+wdot_y_rads2 wdot_z_rads2`` its derivative, the per-sample gyro/accelerometer bias estimates
+and GPS lag; ``alt_m`` is the ellipsoidal (WGS-84) height of the IMU, not of an antenna and
+not above the geoid), ``state.residuals['filter1_innovations']`` (forward-pass innovations,
+``filter1.innovation_table``) and ``state.report['navigation']``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+
+import numpy as np
+
+from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
+from processing.navigation.inputs import build_inputs
+from processing.navigation.smoother import smooth
+
+log = logging.getLogger(__name__)
+
+PRODUCT_COLUMNS = ("gps_time_s", "lat_deg", "lon_deg", "alt_m", "vn_ms", "ve_ms", "vd_ms",
+                   "roll_deg", "pitch_deg", "heading_deg", "p_rads", "q_rads", "r_rads",
+                   "wdot_x_rads2", "wdot_y_rads2", "wdot_z_rads2", "gyro_bias_x_rads",
+                   "gyro_bias_y_rads", "gyro_bias_z_rads", "accel_bias_x_ms2",
+                   "accel_bias_y_ms2", "accel_bias_z_ms2", "gps_lag_s")
+
+
+def _filter2(state, pass1: Filter1Result):
+    """Filter 2's attitude fixes with pass 1 as prior, or (None, reason)."""
+    try:
+        mod = importlib.import_module("processing.navigation.filter2")
+    except ImportError as exc:
+        return None, f"filter 2 not available ({exc}); filter 1 ran without attitude fixes"
+    run_filter2 = getattr(mod, "run_filter2", None)
+    if run_filter2 is None:
+        return None, "processing.navigation.filter2 has no run_filter2; filter 2 skipped"
+    streams = state.flight.streams
+    ph1, ph2 = streams.get("gps1_phase"), streams.get("gps2_phase")
+    if ph1 is None or ph2 is None or not len(ph1) or not len(ph2):
+        return None, "no carrier-phase streams for both boards; filter 2 skipped"
+    cfg = state.config
+    baseline = np.asarray(cfg.gps2_m, float) - np.asarray(cfg.gps1_m, float)
+    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg)
+    return res, None
+
+
+def run_navigation(state, options: Filter1Options | None = None,
+                   use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
+    """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
+    cfg = state.config
+    opts = options or Filter1Options.from_config(cfg)
+    inputs = build_inputs(state.flight.streams, cfg)
+    fixes = state.products.get("attitude_fix")
+    notes: dict = {}
+    final = None
+    if fixes is None and use_filter2:
+        pass1 = run_filter1(inputs, cfg, None, opts)
+        f2, why = _filter2(state, pass1)
+        if f2 is None:
+            notes["filter2"] = why
+            final = pass1
+        else:
+            fixes = f2.attitude_fix
+            state.products["attitude_fix"] = fixes
+            if getattr(f2, "innovations", None) is not None:
+                state.residuals["filter2_innovations"] = f2.innovations
+            notes["filter2"] = "ran on pass 1's attitude"
+            notes["filter2_report"] = f2.report
+            notes["pass1_innovation_rms_ms"] = pass1.report.get("innovation_rms_ms")
+    elif fixes is not None:
+        notes["filter2"] = "attitude_fix product given; used as is"
+    else:
+        notes["filter2"] = "not requested"
+    if final is None:
+        final = run_filter1(inputs, cfg, fixes, opts)
+    return final, smooth(final), notes
+
+
+def navigation_stage(state) -> None:
+    """Chain stage: ``products['navigation']``, ``residuals['filter1_innovations']``,
+    ``report['navigation']`` (module docstring)."""
+    forward, smoothed, notes = run_navigation(state)
+    table = smoothed.table
+    state.products["navigation"] = table[list(PRODUCT_COLUMNS)].reset_index(drop=True)
+    state.residuals["filter1_innovations"] = forward.innovations.reset_index(drop=True)
+    rep = dict(forward.report)
+    rep.update({k: v for k, v in smoothed.report.items() if k.startswith("smoothed")})
+    rep["alt_m"] = "ellipsoidal (WGS-84) height of the IMU"
+    rep["rows"] = int(len(table))
+    rep.update(notes)
+    state.report["navigation"] = rep
+    log.info("navigation done", extra={"flight": state.flight.flight_id,
+                                       "epochs": rep.get("epochs")})

@@ -1,0 +1,86 @@
+"""The closed loop on simulated flights carrying an effect their configuration leaves out.
+
+Each case simulates the short scenario with every other effect present and declared, leaves
+one (or two) effects out of aircraft.toml, and runs ``flightmet diagnose``'s loop: the loop
+must name the missing effect first, estimate its parameter, and the true error of the
+products must fall.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from processing.diagnostics.run import diagnose
+
+
+def _diagnose(tmp_path, seed, effects, undeclared, alpha=0.01):
+    from processing.simulation.run import simulate
+
+    s = simulate("short", seed, tmp_path, effects, undeclared)
+    fid = s["flights"][0]["flight_id"]
+    docs = diagnose(tmp_path / "drive", tmp_path / "report",
+                    aircraft=tmp_path / "aircraft.toml", alpha=alpha)
+    return docs[0], tmp_path / "truth" / fid
+
+
+def test_undeclared_gps_lag_is_found_estimated_and_removed(tmp_path):
+    """GPS lag (mean 90 ms) left out: found first; the filter's lag state, once added,
+    estimates the mean within 8 ms (the lag wanders +-20 ms over a 5-minute flight, and
+    the estimate is what the velocity innovations see); wind and velocity errors fall."""
+    doc, truth = _diagnose(tmp_path, 8, {"gps_lag": 90.0}, ["gps_lag"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "gps_lag"
+    true_mean = pd.read_parquet(truth / "gps_lag.parquet").iloc[:, 1:].to_numpy().mean() * 1e3
+    true_mean = true_mean if true_mean > 1.0 else true_mean * 1e3
+    assert first["parameters"]["ms"] == pytest.approx(true_mean, abs=8.0)
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert a["velocity_horizontal_rms_ms"] < 0.5 * b["velocity_horizontal_rms_ms"]
+    assert a["wind_horizontal_rms_ms"] < b["wind_horizontal_rms_ms"]
+    saved = json.loads((tmp_path / "report" / doc["flight_id"] / "diagnosis.json").read_text())
+    assert saved["iterations"][0]["effect"] == "gps_lag"
+    assert (tmp_path / "report" / doc["flight_id"] / "report.html").exists()
+
+
+@pytest.mark.parametrize("offset", [0.4, -0.6])
+def test_undeclared_alpha_offset_is_found_and_the_vertical_wind_bias_goes(tmp_path, offset):
+    """A flow-angle offset left out: found in the wind residual and estimated within
+    0.15 deg. In the vertical wind an alpha offset and a mean pitch error of the navigation
+    are the same tilt of the air vector, so the estimate also carries filter 1's mean pitch
+    error on this 5-minute flight (about 0.1 deg); the vertical-wind bias falls below
+    0.15 m/s from about TAS x offset."""
+    doc, _ = _diagnose(tmp_path, 9, {"probe_alpha_offset": offset}, ["probe_alpha_offset"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "probe_alpha_offset"
+    assert first["parameters"]["deg"] == pytest.approx(offset, abs=0.15)
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert abs(b["wind_vertical_mean_ms"]) > 0.3
+    assert abs(a["wind_vertical_mean_ms"]) < 0.15
+    assert a["wind_vertical_rms_ms"] < b["wind_vertical_rms_ms"]
+
+
+def test_two_undeclared_effects_are_both_found(tmp_path):
+    doc, _ = _diagnose(tmp_path, 10, {"gps_lag": 80.0, "probe_alpha_offset": 0.5},
+                       ["gps_lag", "probe_alpha_offset"])
+    names = [it["effect"] for it in doc["iterations"]]
+    assert set(names[:2]) == {"gps_lag", "probe_alpha_offset"}, doc["tested"]
+    assert doc["iterations"][-1]["after"]["true_error"]["wind_vertical_rms_ms"] < \
+        doc["iterations"][0]["before"]["true_error"]["wind_vertical_rms_ms"]
+
+
+def test_clean_flight_with_absent_effects_raises_no_alarm(tmp_path):
+    """Effects absent from the data and from the configuration are candidates; none may
+    be added at alpha = 0.01 (one flight here; the rate over seeds is in
+    validation/closed_loop.py)."""
+    off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
+           "probe_lever_arm": 0.0}
+    doc, _ = _diagnose(tmp_path, 11, off, [])
+    tested = {t["effect"] for t in doc["tested"][0]} if doc["tested"] else set()
+    assert tested >= {"probe_alpha_offset", "probe_beta_offset"}
+    assert doc["iterations"] == [], [(i["effect"], i["p_value"]) for i in doc["iterations"]]
+    assert np.isfinite([t["statistic"] for t in doc["tested"][0]]).all()

@@ -1,0 +1,285 @@
+"""The wing-flexure filter (section 5) against the simulator's truth flexure.
+
+One simulated 'turbulence_leg' (strong boundary-layer turbulence, the simulator's 4 Hz
+bending mode with tip velocity about 0.24 m/s RMS) is shared by the tests. The truth
+trajectory stands in for the navigation product, which isolates the flexure filter from
+filter 1; one test runs on the raw IMU rates instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from processing import frames
+from processing.config import load_aircraft
+from processing.flexure import (
+    N_STATES,
+    FlexOptions,
+    estimate_flex,
+    flex_inputs,
+    flex_stage,
+    initial_state,
+    measurement,
+    random_walk_densities,
+    run_filter,
+    wing_normal_body,
+)
+from processing.ingest.flights import ingest
+from processing.pipeline import FlightState
+from processing.simulation.run import simulate
+from processing.wind_product import wind_stage
+from tests.truthnav import navigation_from_truth, truth_wind_at
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    root = tmp_path_factory.mktemp("flex")
+    s = simulate("turbulence_leg", 7, root, {})
+    fid = s["flights"][0]["flight_id"]
+    return {
+        "flight": ingest(root / "drive").flights[0],
+        "config": load_aircraft(root / "aircraft.toml"),
+        "truth": pd.read_parquet(root / "truth" / fid / "trajectory.parquet"),
+        "parameters": pd.read_parquet(root / "truth" / fid / "parameters.parquet")
+        .set_index("name")["value"],
+    }
+
+
+def make_state(flight, with_nav=True, config=None) -> FlightState:
+    state = FlightState(flight["flight"], config or flight["config"])
+    if with_nav:
+        state.products["navigation"] = navigation_from_truth(flight["truth"])
+    return state
+
+
+@pytest.fixture(scope="module")
+def result(flight):
+    state = make_state(flight)
+    flex_stage(state)
+    return state
+
+
+def airborne_truth(flight, t):
+    tr = flight["truth"]
+    tt = tr["gps_time_s"].to_numpy()
+    air = np.interp(t, tt, tr["tas_ms"]) > 40.0
+    return air, np.interp(t, tt, tr["flex_ddot_ms"]), np.interp(t, tt, tr["flex_d_m"])
+
+
+def test_tip_velocity_matches_truth(flight, result):
+    """d' follows the true tip velocity: measured correlation 0.9996 and RMS error 3 % of
+    the 0.24 m/s signal. Bounds 0.98 and 10 % leave room for other seeds while staying far
+    tighter than what a lagging or mis-scaled estimate (a quarter-sample lag alone is 8 %)
+    would give."""
+    flex = result.products["flex"]
+    air, dd_true, _ = airborne_truth(flight, flex["gps_time_s"].to_numpy())
+    est = flex["ddot_ms"].to_numpy()
+    corr = np.corrcoef(est[air], dd_true[air])[0, 1]
+    rel = np.sqrt(np.mean((est - dd_true)[air] ** 2)) / np.sqrt(np.mean(dd_true[air] ** 2))
+    assert corr > 0.98 and rel < 0.10, (corr, rel)
+    assert 0.15 < result.report["flex"]["tip_velocity_rms_ms"] < 0.35
+
+
+def test_tip_displacement_is_zero_mean_and_not_damped(flight, result):
+    """The virtual measurement d = 0 (sigma 5 cm) keeps the mean under 5 mm (measured
+    0.4 mm) while the displacement RMS stays within 25 % of the truth's 1.5 cm (measured
+    1.00): the mean seeks zero without damping the motion."""
+    flex = result.products["flex"]
+    air, _, d_true = airborne_truth(flight, flex["gps_time_s"].to_numpy())
+    d = flex["d_m"].to_numpy()
+    assert abs(np.mean(d)) < 0.005
+    ratio = np.sqrt(np.mean(d[air] ** 2)) / np.sqrt(np.mean(d_true[air] ** 2))
+    assert 0.75 < ratio < 1.25, ratio
+    assert result.report["flex"]["mode_frequency_hz"] == pytest.approx(4.0, abs=0.3)
+
+
+def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
+    """Vertical wind error against the true wind: 0.28 m/s RMS with the rigid-wing lever
+    arm, 0.16 with the flex product, the same as with the true flex (0.16). Bounds: a fall
+    of at least 30 % and within 5 % of the true-flex error; horizontal errors unchanged."""
+    errs = {}
+    tr = flight["truth"]
+    true_flex = pd.DataFrame({"gps_time_s": tr["gps_time_s"], "ddot_ms": tr["flex_ddot_ms"]})
+    for case, flex in (("with", result.products["flex"]), ("without", None),
+                       ("truth", true_flex)):
+        state = make_state(flight)
+        if flex is not None:
+            state.products["flex"] = flex
+        wind_stage(state)
+        w = state.products["wind"]
+        good = (w["qc_flags"].to_numpy() & 0b111111) == 0
+        err = w[["u_ms", "v_ms", "w_ms"]].to_numpy() - truth_wind_at(tr, w["gps_time_s"])
+        errs[case] = np.sqrt(np.mean(err[good] ** 2, axis=0))
+        assert ((w["qc_flags"].to_numpy() & (1 << 6)) != 0).all() == (flex is None)
+    assert errs["with"][2] < 0.7 * errs["without"][2], errs
+    assert errs["with"][2] < 1.05 * errs["truth"][2], errs
+    assert np.all(errs["with"][:2] < errs["without"][:2] + 0.01)
+
+
+def test_probe_accelerometer_bias_recovered(flight, result):
+    """The probe triad's offset relative to the IMU, at 1 g: eta + mu C21 f + dv dC21/dv f
+    (in level flight these are one offset per channel, so their sum is what the data fix).
+    Truth: probe bias and cross-axis less the IMU's, rotated by C21(v0). Measured within
+    2.5 mm/s^2 per axis; bound 6 mm/s^2 (0.6 mg, a fifth of the 3 mg simulated biases)."""
+    par = flight["parameters"]
+    ax = "xyz"
+
+    def mat(prefix):
+        return np.array([[par[f"{prefix}_{i}{j}"] for j in range(3)] for i in range(3)])
+
+    b_imu = np.array([par[f"accel_bias_{a}"] for a in ax])
+    b_adp = np.array([par[f"adp_accel_bias_{a}"] for a in ax])
+    inp = flex_inputs(result, FlexOptions())
+    f_true = np.mean(inp.f1[inp.ok], axis=0) - b_imu
+    c21 = frames.roll_matrix(np.radians(result.config.probe.accel_roll_deg))
+    truth = (b_adp - c21 @ (b_imu + mat("accel_cross_axis") @ f_true)
+             + mat("adp_accel_cross_axis") @ c21 @ f_true)
+    est = np.array(result.report["flex"]["apparent_bias_1g_ms2"])
+    assert np.all(np.abs(est - truth) < 0.006), (est, truth)
+    assert result.report["flex"]["gamma_rad_per_m"] == pytest.approx(-1.5 / 9.1, abs=0.05)
+
+
+def test_raw_imu_rates_without_navigation(flight):
+    """Without a navigation product the gyros give w (and w' by differencing): their noise
+    times the 8.9 m lever arm is matched into R, and d' still correlates 0.999 with the
+    truth (bounds 0.98 and 12 %)."""
+    state = make_state(flight, with_nav=False)
+    res = estimate_flex(state)
+    assert res.report["rate_source"] == "imu gyros"
+    air, dd_true, _ = airborne_truth(flight, res.table["gps_time_s"].to_numpy())
+    est = res.table["ddot_ms"].to_numpy()
+    assert np.corrcoef(est[air], dd_true[air])[0, 1] > 0.98
+    assert np.sqrt(np.mean((est - dd_true)[air] ** 2)) < 0.12 * np.std(dd_true[air])
+    # Innovations are consistent with their predicted std after the noise matching.
+    nis = res.report["normalised_innovation_squared"]
+    assert all(0.5 < nis[a] < 2.0 for a in "xyz"), nis
+
+
+def test_switched_off_makes_no_product(flight):
+    cfg = flight["config"]
+    cfg = dataclasses.replace(cfg, model={**cfg.model, "wing_flex": False})
+    state = make_state(flight, config=cfg)
+    flex_stage(state)
+    assert "flex" not in state.products and state.report["flex"] == {"modelled": False}
+    wind_stage(state)
+    assert ((state.products["wind"]["qc_flags"].to_numpy() & (1 << 6)) != 0).all()
+
+
+def test_innovation_table(result):
+    inn = result.residuals["flex_innovations"]
+    for c in ("gps_time_s", "innovation_x", "innovation_y", "innovation_z", "innovation_d",
+              "innovation_std_x", "innovation_std_y", "innovation_std_z", "innovation_std_d"):
+        assert c in inn
+    assert np.all(inn[["innovation_std_x", "innovation_std_y", "innovation_std_z"]] > 0)
+    flex = result.products["flex"]
+    for c in ("gps_time_s", "d_m", "ddot_ms", "d2dot_ms2", "delta_v_rad", "gamma",
+              "eta_x_ms2", "eta_y_ms2", "eta_z_ms2"):
+        assert c in flex
+
+
+def _numpy_measurement(x, f1, w, wd, r, nv, v0):
+    """Eq. 50 written with processing.frames, for the Jacobian check."""
+    rr = r + x[0] * nv
+    u = (f1 + x[2] * nv + 2.0 * x[1] * np.cross(w, nv) + np.cross(wd, rr)
+         + np.cross(w, np.cross(w, rr)))
+    a = x
+    mu = np.array([[0, a[8], -a[9]], [-a[10], 0, a[11]], [a[12], -a[13], 0]])
+    return x[5:8] + (np.eye(3) + mu) @ frames.roll_matrix(v0 + x[3]) @ u
+
+
+def test_measurement_and_jacobian_match_an_independent_eq50():
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 0.05, N_STATES)
+    f1, w, wd = np.array([0.3, -0.2, -9.7]), np.array([0.1, -0.05, 0.08]), rng.normal(0, 1, 3)
+    r, nv, v0 = np.array([-2.6, 8.4, 0.4]), wing_normal_body(), np.radians(-6.5)
+    h = np.zeros((3, N_STATES))
+    a = measurement(x, f1, w, wd, r, nv, v0, h)
+    np.testing.assert_allclose(a, _numpy_measurement(x, f1, w, wd, r, nv, v0), atol=1e-12)
+    eps = 1e-6
+    for j in range(N_STATES):
+        dx = np.zeros(N_STATES)
+        dx[j] = eps
+        col = (_numpy_measurement(x + dx, f1, w, wd, r, nv, v0)
+               - _numpy_measurement(x - dx, f1, w, wd, r, nv, v0)) / (2 * eps)
+        np.testing.assert_allclose(h[:, j], col, atol=1e-7)
+
+
+def test_compiled_filter_matches_filterpy(flight):
+    """The numba loop (sequential scalar updates) against filterpy's ExtendedKalmanFilter
+    (batch update, Joseph form) on the same inputs: states and covariances to rounding."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    opts = FlexOptions()
+    state = make_state(flight)
+    inp = flex_inputs(state, opts)
+    sl = np.flatnonzero(inp.ok)[2000:2300]
+    t, z, f1, w, wd = inp.t[sl], inp.z[sl], inp.f1[sl], inp.w[sl], inp.wd[sl]
+    nv = wing_normal_body()
+    x0, p0 = initial_state(inp, inp.r, nv, inp.v0, opts)
+    qrw = random_walk_densities(opts)
+    r_acc = np.asarray(opts.accel_sigma_ms2) ** 2
+    r_v = opts.virtual_sigma_m**2
+    xs, sd, _, _, p_end = run_filter(t, z, np.ones(t.size, bool), f1, w, wd, inp.r, nv, inp.v0,
+                                     x0, p0, opts.q_jerk, qrw, r_acc, r_v)
+
+    class FlexEKF(ExtendedKalmanFilter):
+        def predict_x(self, u=0):
+            x = self.x
+            dd = x[1] * self.dt + 0.5 * x[2] * self.dt**2
+            x[0] += dd
+            x[1] += x[2] * self.dt
+            x[3] += x[4] * dd
+
+    ekf = FlexEKF(dim_x=N_STATES, dim_z=4)
+    ekf.x, ekf.P = x0.copy(), p0.copy()
+    rmat = np.diag(np.r_[r_acc, r_v])
+    for k in range(t.size):
+        if k:
+            dt = t[k] - t[k - 1]
+            gam, dd = ekf.x[4], ekf.x[1] * dt + 0.5 * ekf.x[2] * dt**2
+            f = np.eye(N_STATES)
+            f[0, 1], f[0, 2], f[1, 2] = dt, 0.5 * dt**2, dt
+            f[3, 1], f[3, 2], f[3, 4] = gam * dt, 0.5 * gam * dt**2, dd
+            g = np.zeros(N_STATES)
+            g[:4] = 0.5 * dt**2, dt, 1.0, 0.5 * gam * dt**2
+            ekf.F, ekf.dt = f, dt
+            ekf.Q = opts.q_jerk * dt * np.outer(g, g) + np.diag(qrw * dt)
+            ekf.predict()
+
+        def hx(x, k=k):
+            return np.r_[_numpy_measurement(x, f1[k], w[k], wd[k], inp.r, nv, inp.v0), x[0]]
+
+        def hj(x, k=k):
+            h = np.zeros((3, N_STATES))
+            measurement(x, f1[k], w[k], wd[k], inp.r, nv, inp.v0, h)
+            return np.vstack([h, np.eye(N_STATES)[0]])
+
+        ekf.update(np.r_[z[k], 0.0], hj, hx, R=rmat)
+        np.testing.assert_allclose(xs[k], ekf.x, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(p_end, ekf.P, rtol=1e-5, atol=1e-12)
+
+
+def test_four_hours_at_40_hz_in_seconds(flight):
+    """576 000 samples (the turbulence leg tiled to 4 h) through one filter pass: measured
+    1.3 s (the stage makes two, noise matching); bound 8 s for a loaded 2-core worker."""
+    opts = FlexOptions()
+    inp = flex_inputs(make_state(flight), opts)
+    reps = int(np.ceil(4 * 3600 * 40 / inp.t.size))
+    n = inp.t.size * reps
+    t = inp.t[0] + np.arange(n) / 40.0
+    tile = [np.tile(a, (reps, 1)) for a in (inp.z, inp.f1, inp.w, inp.wd)]
+    nv = wing_normal_body()
+    x0, p0 = initial_state(inp, inp.r, nv, inp.v0, opts)
+    args = (t, tile[0], np.tile(inp.ok, reps), tile[1], tile[2], tile[3], inp.r, nv, inp.v0,
+            x0, p0, opts.q_jerk, random_walk_densities(opts),
+            np.asarray(opts.accel_sigma_ms2) ** 2, opts.virtual_sigma_m**2)
+    t0 = time.perf_counter()
+    xs = run_filter(*args)[0]
+    elapsed = time.perf_counter() - t0
+    assert np.all(np.isfinite(xs))
+    assert elapsed < 8.0, elapsed
