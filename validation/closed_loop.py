@@ -1,0 +1,133 @@
+"""The closed loop over the effect catalogue and seeds, and its false-alarm rate.
+
+    python -m validation.closed_loop [--seeds 2] [--effects gps_lag,...] [--clean 6]
+
+For each effect: simulate a flight carrying it (every other effect present and declared),
+leave it out of aircraft.toml, run the loop, and print whether it was named first, its
+estimate against the truth, and the true errors before and after. Then the false-alarm
+rate on clean flights whose configuration leaves out effects that are absent from the data.
+Navigation and wind effects fly the 5-minute ``short`` scenario; the temperature effects
+need calibration legs and fly ``calibration``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from processing.diagnostics.run import diagnose
+from processing.simulation.run import simulate
+
+#: effect -> (scenario, magnitudes to try, how to read the true parameter)
+CASES = {
+    "gps_lag": ("short", [70.0, 110.0], "ms"),
+    "antenna_lever_arm": ("short", [0.4, -0.3], "dx_m"),
+    "probe_lever_arm": ("short", [0.5], "dx_m"),
+    "probe_alpha_offset": ("short", [0.5, -0.4], "deg"),
+    "probe_beta_offset": ("short", [0.4, -0.5], "deg"),
+    "adp_time_offset": ("short", [40.0], "ms"),
+    "accel_bias": ("short", [8.0], None),
+    "gyro_bias": ("short", [200.0], None),
+    "accel_cross_axis": ("short", [4.0], None),
+    "gyro_cross_axis": ("short", [4.0], None),
+    "wing_flex": ("short", [1.0], None),
+    "cycle_slips": ("short", [4.0], None),
+    "second_order_attitude": ("short", [1.0], None),
+    "housing_lag": ("calibration", [0.0155], None),
+    "recovery_factor": ("calibration", [0.78], "delta"),
+}
+ERRORS = ("wind_horizontal_rms_ms", "wind_vertical_rms_ms", "temperature_rms_c",
+          "heading_rms_deg", "velocity_horizontal_rms_ms")
+
+
+def true_parameter(effect: str, value: float, truth_dir: Path):
+    """The truth of the loop's parameter for the effects with a scalar one."""
+    if effect == "gps_lag":
+        lag = pd.read_parquet(truth_dir / "gps_lag.parquet")["lag_s"].to_numpy()
+        return float(lag.mean() * 1e3)
+    if effect == "recovery_factor":
+        return value - 0.70
+    return value
+
+
+def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
+    with tempfile.TemporaryDirectory(prefix="flightmet-loop-") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        s = simulate(scenario, seed, tmp, {effect: value}, [effect])
+        fid = s["flights"][0]["flight_id"]
+        doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
+        truth = true_parameter(effect, value, tmp / "truth" / fid)
+        dt = time.perf_counter() - t0
+    its = doc["iterations"]
+    first = its[0] if its else None
+    key = CASES[effect][2]
+    est = first["parameters"].get(key) if first and key else None
+    before = its[0]["before"].get("true_error", {}) if its else {}
+    after = its[-1]["after"].get("true_error", {}) if its else {}
+    return {"effect": effect, "value": value, "seed": seed,
+            "found": [it["effect"] for it in its],
+            "first_ok": bool(first and first["effect"] == effect),
+            "estimate": est, "truth": truth if key else None,
+            "before": before, "after": after, "seconds": dt}
+
+
+def clean_alarms(seeds: list[int]) -> tuple[int, int]:
+    """Iterations added on flights whose left-out effects are absent from the data."""
+    off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
+           "probe_lever_arm": 0.0, "gps_lag": 0.0, "antenna_lever_arm": 0.0}
+    alarms = 0
+    for seed in seeds:
+        with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
+            tmp = Path(tmp)
+            simulate("short", seed, tmp, off, [])
+            doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
+            alarms += bool(doc["iterations"])
+    return alarms, len(seeds)
+
+
+def _fmt(x, nd=3):
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else \
+        f"{x:.{nd}f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--effects", default=",".join(CASES))
+    ap.add_argument("--clean", type=int, default=6, help="clean flights for the false alarms")
+    ap.add_argument("--json", help="also write the rows here")
+    args = ap.parse_args()
+    rows = []
+    print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
+          "wind h rms before -> after | wind w rms | temperature rms | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for effect in args.effects.split(","):
+        scenario, values, _ = CASES[effect]
+        for k, value in enumerate(values):
+            for seed in range(100 + 10 * k, 100 + 10 * k + args.seeds):
+                r = run_case(effect, value, seed, scenario)
+                rows.append(r)
+                b, a = r["before"], r["after"]
+                print(f"| {effect} | {value:g} | {seed} | {', '.join(r['found']) or 'none'} | "
+                      f"{'yes' if r['first_ok'] else 'NO'} | {_fmt(r['estimate'])} | "
+                      f"{_fmt(r['truth'])} | {_fmt(b.get(ERRORS[0]))} -> "
+                      f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
+                      f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
+                      f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)
+    if args.clean:
+        alarms, n = clean_alarms(list(range(300, 300 + args.clean)))
+        print(f"\nfalse alarms on clean flights: {alarms} of {n} at alpha = 0.01 per "
+              f"iteration", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
