@@ -78,8 +78,8 @@ def test_clean_flight_with_absent_effects_raises_no_alarm(tmp_path):
     be added at alpha = 0.01 (one flight here; the rate over seeds is in
     validation/closed_loop.py)."""
     off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
-           "probe_lever_arm": 0.0}
-    doc, _ = _diagnose(tmp_path, 11, off, [])
+           "probe_lever_arm": 0.0, "gps_lag": 0.0}
+    doc, _ = _diagnose(tmp_path, 11, off, ["probe_alpha_offset", "probe_beta_offset"])
     tested = {t["effect"] for t in doc["tested"][0]} if doc["tested"] else set()
     assert tested >= {"probe_alpha_offset", "probe_beta_offset"}
     assert doc["iterations"] == [], [(i["effect"], i["p_value"]) for i in doc["iterations"]]

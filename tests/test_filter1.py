@@ -126,7 +126,7 @@ def _filterpy_open_loop(res, n_epochs: int):
     accumulated, propagated feedback c_k, gives x_open = c_k + x+_k and the same P."""
     st = res.store
     e, r = st["e"], st["record"]
-    idx = np.flatnonzero(st["used"])[:n_epochs]
+    idx = np.arange(min(n_epochs, st["e"]["x"].shape[0]))
     n = st["n"]
     kf = KalmanFilter(dim_x=n, dim_z=1)
     kf.x, kf.P = np.zeros(n), st["p0"].copy()
@@ -164,7 +164,9 @@ def test_smoother_matches_filterpy_rts(recorded):
     idx, xs, ps, cs, kf = _filterpy_open_loop(recorded, 300)
     e, rec = recorded.store["e"], recorded.store["record"]
     xs_s, ps_s, _, _ = kf.rts_smoother(xs, ps, Fs=list(e["phi"][idx]), Qs=list(rec["q"][idx]))
-    es, ps_diag, _ = smoother.rts(e["x"][idx], e["p"][idx], e["pm"][idx], e["phi"][idx])
+    st = recorded.store
+    es, ps_diag, _ = smoother.rts(e["x"][idx], e["p"][idx], e["phi"][idx], e["dt"][idx],
+                                  st["qc"], e["qx"][idx])
     sig = np.sqrt(ps_diag)
     assert np.max(np.abs(es + cs - xs_s) / sig) < 1e-6
     np.testing.assert_allclose(ps_diag, np.einsum("kii->ki", ps_s), rtol=1e-8)

@@ -86,7 +86,8 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
     for seed in seeds:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
-            simulate("short", seed, tmp, off, [])
+            simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
+                                               "probe_lever_arm", "antenna_lever_arm"])
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
     return alarms, len(seeds)

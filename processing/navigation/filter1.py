@@ -54,12 +54,25 @@ Measurements at each GPS epoch t_n (processed at the first IMU sample t_k >= t_n
     the antenna velocities, pitch rate from the IMU, then the IMU velocity;
   - ``dual``: both antennas as separate measurements, each predicted as
     ``v_imu + C_nb (w_nb x r_ant)`` at the lagged time (Eqs. 30-33) with the lever arm's
-    attitude and gyro-bias sensitivities in H.
+    attitude and gyro-bias sensitivities in H. The wing bends both tips alike, so the two
+    vertical rows are replaced by their half-sum (which carries the flexure variance) and
+    half-difference (which does not), keeping the scalar updates exact.
+
+  ``dual`` is the default, chosen by measurement (``validation/navigation.py``, calibration
+  flight seed 3, all effects on): horizontal velocity error 0.018 m/s forward / 0.0085 m/s
+  smoothed against 0.026 / 0.013 for ``rigid`` and 0.076 / 0.048 for ``average``; heading
+  0.109 / 0.071 deg against 0.102 / 0.067 (``rigid``), i.e. the same within the scatter of
+  a nearly unobservable state. ``rigid`` takes roll and yaw rate from 2.5 cm/s GPS noise
+  over an 18 m baseline (0.1 deg/s per epoch) where the gyros are a hundred times better,
+  and it needs both boards at every epoch; ``dual`` uses the gyro rates and keeps working
+  on one antenna when the other is masked in a turn.
 
 * position (optional, 1 Hz): the mean antenna position less the mean lever arm. Its metre-
   level errors are correlated over minutes, so it is given the variance of white noise with
   the same low-frequency spectrum (``2 sigma^2 tau / interval``): it ties the position to GPS
-  without pretending to more.
+  without pretending to more. Measured on the calibration flight: the vertical velocity is
+  unchanged with or without it (0.005 m/s smoothed), the height of the product is 0.36 m RMS
+  from the truth with it and 5.9 m without, so it is on by default.
 * attitude fixes from filter 2 (optional): roll and heading at the epoch.
 
 Measurement noise: the receiver's own speed accuracy ``sacc_ms`` (floored), vertical times
@@ -541,6 +554,20 @@ def _nis(hm, rv, nu, p, m, sdiag):
 
 
 @njit(cache=True)
+def process_noise_discrete(phi, qc, dt):
+    """Q_d = (Phi Q_c Phi' + Q_c) dt / 2 (trapezoid over the epoch interval), diagonal Q_c."""
+    pq = phi * np.sqrt(qc)
+    return 0.5 * (pq @ pq.T + np.diag(qc)) * dt
+
+
+@njit(cache=True)
+def prior_covariance(phi, p, qd):
+    """P- = Phi P+ Phi' + Q_d, symmetrised."""
+    pm = phi @ p @ phi.T + qd
+    return 0.5 * (pm + pm.T)
+
+
+@njit(cache=True)
 def _row_std(hrow, r, p):
     """sqrt(h P h' + r) of one measurement row."""
     return np.sqrt(hrow @ p @ hrow + r)
@@ -593,7 +620,7 @@ def _wrap(a):
 def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
             ep_t, ep_v, ep_sv, ep_vok, ep_pos, ep_psig, ep_pok, ep_pr, fx_z, fx_sig, fx_ok, r_ant,
             o_lat, o_lon, o_h, o_v, o_q, o_wib, o_wnb,
-            e_k, e_x, e_p, e_pm, e_phi, e_nom, e_nu, e_sd, e_nis, e_dof, e_flag, e_acc,
+            e_k, e_x, e_p, e_dt, e_qx, e_phi, e_nom, e_nu, e_sd, e_nis, e_dof, e_flag, e_acc,
             e_att, e_rate,
             r_h, r_r, r_z, r_m, r_q):
     """The filter loop over IMU samples k0..N-1 (see the module docstring).
@@ -631,7 +658,6 @@ def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
     rv = np.zeros(_MAX_ROWS)
     nu = np.zeros(_MAX_ROWS)
     sdiag = np.zeros(_MAX_ROWS)
-    sqc = np.sqrt(qc)
     # ring buffers: time, accel (NED dv/dt at interval mid-time), C (9) at sample time,
     # w_nb (3) and w_ib (3) at interval mid-time
     b_ta = np.zeros(_NBUF)
@@ -693,11 +719,9 @@ def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
         while j < m_ep and ep_t[j] <= t[k]:
             # ---- epoch j: predict the covariance over the interval since the last epoch
             dtq = t[k] - t_last
-            pq = phi * sqc
-            qd = 0.5 * (pq @ pq.T + np.diag(qc)) * dtq
-            pm = phi @ p @ phi.T + qd
-            pm = 0.5 * (pm + pm.T)
-            e_pm[j] = pm
+            qd = process_noise_discrete(phi, qc, dtq)
+            pm = prior_covariance(phi, p, qd)
+            e_dt[j] = dtq
             e_phi[j] = phi
             if record:
                 r_q[j] = qd
@@ -847,9 +871,9 @@ def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
                         for a in range(3):
                             extra = e_nu[j, a] * e_nu[j, a]
                             p[iv + a, iv + a] += extra
+                            e_qx[j, a] = extra
                             if record:
                                 r_q[j, iv + a, iv + a] += extra
-                        e_pm[j] = p
                         nis = _nis(hm, rv, nu, p, mv, sdiag)
                     flag |= FLAG_VEL_USED
                     nrej = 0
@@ -1248,21 +1272,21 @@ def epoch_table(t, att, rates, cov, ix, nom) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def innovation_table(ep_t, used, e, mode) -> pd.DataFrame:
+def innovation_table(ep_t, e, mode) -> pd.DataFrame:
     """Residual table: per epoch and axis the velocity innovation at the IMU (m/s), its
     predicted std sqrt(H P H' + R), the NIS with its degrees of freedom, and context."""
-    nu, std, flag = e["nu"][used], e["sd"][used], e["flag"][used]
+    nu, std, flag = e["nu"], e["sd"], e["flag"]
     has = (flag & (FLAG_VEL_USED | FLAG_VEL_REJECTED)) != 0
     avg = np.where(has[:, None], nu[:, :3], np.nan)
     std = np.where(has[:, None], std, np.nan)
-    acc = e["acc"][used]
-    out = {"gps_time_s": ep_t[used]}
+    acc = e["acc"]
+    out = {"gps_time_s": ep_t}
     for i, ax in enumerate("ned"):
         out[f"innovation_{ax}_ms"] = avg[:, i]
     for i, ax in enumerate("ned"):
         out[f"predicted_std_{ax}_ms"] = std[:, i]
-    out["nis"] = np.where(has, e["nis"][used], np.nan)
-    out["nis_dof"] = e["dof"][used]
+    out["nis"] = np.where(has, e["nis"], np.nan)
+    out["nis_dof"] = e["dof"]
     if mode == 2:
         for b in range(2):
             for i, ax in enumerate("ned"):
@@ -1270,11 +1294,11 @@ def innovation_table(ep_t, used, e, mode) -> pd.DataFrame:
     out["used"] = (flag & FLAG_VEL_USED) != 0
     out["rejected"] = (flag & FLAG_VEL_REJECTED) != 0
     out["flags"] = flag.astype(np.int64)
-    out["roll_deg"] = np.rad2deg(e["att"][used, 0])
-    out["heading_deg"] = np.rad2deg(np.mod(e["att"][used, 2], 2 * np.pi))
-    out["yaw_rate_dps"] = np.rad2deg(e["rate"][used, 2])
+    out["roll_deg"] = np.rad2deg(e["att"][:, 0])
+    out["heading_deg"] = np.rad2deg(np.mod(e["att"][:, 2], 2 * np.pi))
+    out["yaw_rate_dps"] = np.rad2deg(e["rate"][:, 2])
     out["accel_ms2"] = np.linalg.norm(acc, axis=1)
-    out["gps_lag_s"] = e["nom"][used, 18]
+    out["gps_lag_s"] = e["nom"][:, 18]
     return pd.DataFrame(out)
 
 
@@ -1318,7 +1342,8 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
     o.update(v=np.full((nt, 3), np.nan), q=np.full((nt, 4), np.nan),
              wib=np.full((nt, 3), np.nan), wnb=np.full((nt, 3), np.nan))
     e = dict(k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
-             pm=np.zeros((mep, n, n)), phi=np.zeros((mep, n, n)), nom=np.zeros((mep, 19)),
+             dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
+             nom=np.zeros((mep, 19)),
              nu=np.full((mep, 9), np.nan), sd=np.full((mep, 3), np.nan), nis=np.zeros(mep),
              dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
              acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
@@ -1330,38 +1355,44 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
             ep["ep_pos"], ep["ep_psig"], ep["ep_pok"], ep["ep_pr"], ep["fx_z"], ep["fx_sig"],
             ep["fx_ok"], np.ascontiguousarray(inputs.antenna_m, dtype=float),
             o["lat"], o["lon"], o["h"], o["v"], o["q"], o["wib"], o["wnb"],
-            e["k"], e["x"], e["p"], e["pm"], e["phi"], e["nom"], e["nu"], e["sd"], e["nis"],
-            e["dof"], e["flag"], e["acc"], e["att"], e["rate"],
+            e["k"], e["x"], e["p"], e["dt"], e["qx"], e["phi"], e["nom"], e["nu"], e["sd"],
+            e["nis"], e["dof"], e["flag"], e["acc"], e["att"], e["rate"],
             r["h"], r["r"], r["z"], r["m"], r["q"])
     k0 = al.k0
     # the first sample carries no interval: give it the rates of the first interval
     for key in ("wib", "wnb"):
         o[key][k0] = o[key][min(k0 + 1, nt - 1)]
     used = e["k"] >= 0
-    model = sample_sensor_model(e["nom"][used], e["k"][used], k0, nt, lag0)
+    if not used.all():
+        # keep the processed epochs only, one array at a time (the big ones are n x n each)
+        for key in list(e):
+            e[key] = e[key][used]
+        if opts.record:
+            r = {key: val[used] for key, val in r.items()}
+    ep_t = ep["ep_t"][used]
+    model = sample_sensor_model(e["nom"], e["k"], k0, nt, lag0)
     table = nav_table(imu.t_s[k0:], o["lat"][k0:], o["lon"][k0:], o["h"][k0:], o["v"][k0:],
                       o["q"][k0:], o["wnb"][k0:], model)
-    epochs = epoch_table(ep["ep_t"][used], e["att"][used], e["rate"][used], e["p"][used], ix,
-                         e["nom"][used])
-    innov = innovation_table(ep["ep_t"], used, e, mode)
-    report = _report(opts, al, e, used, innov, epochs, n_fix, inputs)
-    store = {"ix": ix, "n": n, "k0": k0, "t": imu.t_s, "o": o, "e": e, "used": used,
-             "ep_t": ep["ep_t"], "options": opts, "model": model}
+    epochs = epoch_table(ep_t, e["att"], e["rate"], e["p"], ix, e["nom"])
+    innov = innovation_table(ep_t, e, mode)
+    report = _report(opts, al, e, innov, epochs, n_fix, inputs)
+    store = {"ix": ix, "n": n, "k0": k0, "t": imu.t_s, "o": o, "e": e, "ep_t": ep_t,
+             "qc": qc, "options": opts, "model": model}
     if opts.record:
         store["record"] = r
         store["p0"] = p0
     return Filter1Result(table, epochs, innov, report, store)
 
 
-def _report(opts, al, e, used, innov, epochs, n_fix, inputs) -> dict:
+def _report(opts, al, e, innov, epochs, n_fix, inputs) -> dict:
     """The summary of a filter-1 run (report['navigation'])."""
-    flag = e["flag"][used]
+    flag = e["flag"]
     conv = innov["gps_time_s"] > innov["gps_time_s"].iloc[0] + 60.0 if len(innov) else []
     inn = innov[conv & innov["used"]] if len(innov) else innov
     rep = {
         "extensions": opts.extensions(),
         "alignment": al.report,
-        "epochs": int(used.sum()),
+        "epochs": int(flag.size),
         "epochs_velocity_used": int(np.sum((flag & FLAG_VEL_USED) != 0)),
         "epochs_rejected_gate": int(np.sum((flag & FLAG_VEL_REJECTED) != 0)),
         "epochs_forced_accept": int(np.sum((flag & FLAG_FORCED) != 0)),

@@ -14,9 +14,10 @@ for e-_k, the error of the nominal just before the update at epoch k, the model 
     P^s_k = P+_k + C_k (P^s_k+1 - P-_k+1) C_k'
 
 so the smoothed error of the post-update nominal is d_k = e^s_k - x+_k = C_k e^s_k+1 (zero
-at the last epoch). Phi_k+1 and P-_k+1 are the per-epoch transition and prior covariance the
-forward pass stored (Phi the product of the IMU-rate steps of the interval), P+_k the
-posterior: the model varies from step to step and nothing here assumes otherwise.
+at the last epoch). Phi_k+1 is the per-epoch transition the forward pass stored (the
+product of the IMU-rate steps of the interval), P+_k the posterior, and P-_k+1 is rebuilt
+from them with the interval's process noise exactly as the forward pass built it: the model
+varies from step to step and nothing here assumes otherwise.
 
 filterpy (checked for 1.4.5/2.0): ``KalmanFilter.rts_smoother(Xs, Ps, Fs, Qs)`` does take a
 list of per-step ``Fs`` (``Fs[k+1]`` is the transition from k to k+1; only when ``Fs`` is
@@ -41,15 +42,19 @@ from processing.navigation.filter1 import (
     Filter1Result,
     epoch_table,
     nav_table,
+    prior_covariance,
+    process_noise_discrete,
     sensor_model_summary,
 )
 
 
 @njit(cache=True)
-def _rts(x, pp, pm, phi, es, ps_diag, ps_att, ia):
-    """Backward pass over epochs 0..M-1 (see module docstring). ``es`` gets e^s_k;
-    ``ps_diag`` the diagonal of P^s_k and ``ps_att`` its attitude block; P^s is kept only
-    for the running step, since the full history would double the memory."""
+def _rts(x, pp, phi, dt, qc, qx, iv, es, ps_diag, ps_att, ia):
+    """Backward pass over epochs 0..M-1 (see module docstring). P-_k+1 is rebuilt from
+    Phi_k+1, P+_k and the interval's process noise exactly as the forward pass made it
+    (``qx``: the velocity variance a re-acquisition added), which saves storing it.
+    ``es`` gets e^s_k; ``ps_diag`` the diagonal of P^s_k and ``ps_att`` its attitude block:
+    P^s is kept only for the running step, since the full history would double the memory."""
     m, n = x.shape
     es[m - 1] = x[m - 1]
     ps = pp[m - 1].copy()
@@ -57,9 +62,11 @@ def _rts(x, pp, pm, phi, es, ps_diag, ps_att, ia):
         ps_diag[m - 1, i] = ps[i, i]
     ps_att[m - 1] = ps[ia:ia + 3, ia:ia + 3]
     for k in range(m - 2, -1, -1):
-        pmk = pm[k + 1]
-        rhs = phi[k + 1] @ pp[k]
-        ct = np.linalg.solve(pmk, rhs)  # (P-)^-1 Phi P+ = C'
+        f = phi[k + 1]
+        pmk = prior_covariance(f, pp[k], process_noise_discrete(f, qc, dt[k + 1]))
+        for a in range(3):
+            pmk[iv + a, iv + a] += qx[k + 1, a]
+        ct = np.linalg.solve(pmk, f @ pp[k])  # (P-)^-1 Phi P+ = C'
         c = ct.T.copy()
         es[k] = x[k] + c @ es[k + 1]
         ps = pp[k] + c @ (ps - pmk) @ ct
@@ -69,15 +76,22 @@ def _rts(x, pp, pm, phi, es, ps_diag, ps_att, ia):
         ps_att[k] = ps[ia:ia + 3, ia:ia + 3]
 
 
-def rts(x: np.ndarray, p_post: np.ndarray, p_prior: np.ndarray, phi: np.ndarray):
+def rts(x: np.ndarray, p_post: np.ndarray, phi: np.ndarray, dt: np.ndarray, qc: np.ndarray,
+        q_extra: np.ndarray, iv: int = 3):
     """Smoothed errors e^s (M, n) of the pre-update nominal, diag(P^s) (M, n) and the
-    attitude block of P^s (M, 3, 3) (attitude states first, as in filter 1's layout)."""
+    attitude block of P^s (M, 3, 3) (attitude states first, as in filter 1's layout).
+
+    ``phi[k]``, ``dt[k]``: transition and length of the interval ending at epoch k;
+    ``qc``: the continuous process noise (diagonal); ``q_extra`` (M, 3): velocity variance
+    added at re-acquisitions."""
     m, n = x.shape
     es = np.zeros((m, n))
     ps_diag = np.zeros((m, n))
     ps_att = np.zeros((m, 3, 3))
     if m:
-        _rts(np.ascontiguousarray(x), p_post, p_prior, phi, es, ps_diag, ps_att, 0)
+        _rts(np.ascontiguousarray(x), p_post, phi, np.ascontiguousarray(dt, dtype=float),
+             np.ascontiguousarray(qc, dtype=float), np.ascontiguousarray(q_extra), iv, es,
+             ps_diag, ps_att, 0)
     return es, ps_diag, ps_att
 
 
@@ -183,12 +197,11 @@ def smooth(result: Filter1Result) -> Filter1Result:
     own); the report gains ``smoothed: true`` and the smoothed sensor-model estimates.
     """
     st = result.store
-    ix, e, used = st["ix"], st["e"], st["used"]
-    sel = np.flatnonzero(used)
-    x = e["x"][sel]
-    es, ps_diag, ps_att = rts(x, e["p"][sel], e["pm"][sel], e["phi"][sel])
+    ix, e = st["ix"], st["e"]
+    x = e["x"]
+    es, ps_diag, ps_att = rts(x, e["p"], e["phi"], e["dt"], st["qc"], e["qx"], ix[1])
     d_post = es - x
-    corr, _ = sample_corrections(st["t"], st["k0"], e["k"][sel], d_post, es)
+    corr, _ = sample_corrections(st["t"], st["k0"], e["k"], d_post, es)
     s = _apply(result, corr)
     t = st["t"][st["k0"]:]
     model = st["model"].copy()
@@ -198,15 +211,15 @@ def smooth(result: Filter1Result) -> Filter1Result:
     table = nav_table(t, s["lat"], s["lon"], s["h"], s["v"], s["q"], s["wnb"], model)
     # epochs: smoothed attitude at the epoch (the post-update nominal corrected by d_k),
     # sensor model nominal - d_k, covariances from P^s
-    nom = e["nom"][sel].copy()
+    nom = e["nom"].copy()
     for blk, col, size in ((3, 0, 3), (4, 3, 6), (5, 9, 3), (6, 12, 6), (7, 18, 1)):
         if ix[blk] >= 0:
             nom[:, col:col + size] -= d_post[:, ix[blk]:ix[blk] + size]
-    att = _smoothed_epoch_attitude(e["att"][sel], d_post[:, ix[0]:ix[0] + 3])
-    cov = np.zeros((sel.size, x.shape[1], x.shape[1]))
+    att = _smoothed_epoch_attitude(e["att"], d_post[:, ix[0]:ix[0] + 3])
+    cov = np.zeros((x.shape[0], x.shape[1], x.shape[1]))
     cov[:, np.arange(x.shape[1]), np.arange(x.shape[1])] = ps_diag
     cov[:, ix[0]:ix[0] + 3, ix[0]:ix[0] + 3] = ps_att
-    epochs = epoch_table(st["ep_t"][sel], att, e["rate"][sel], cov, ix, nom)
+    epochs = epoch_table(st["ep_t"], att, e["rate"], cov, ix, nom)
     report = dict(result.report)
     report["smoothed"] = True
     report.update(sensor_model_summary(epochs, prefix="smoothed_"))

@@ -377,6 +377,11 @@ def _vec(v) -> list[float]:
     return [round(float(x), 6) for x in v]
 
 
+#: Effects that are errors of a declared value rather than processes in the data.
+DECLARED_VALUE_EFFECTS = ("antenna_lever_arm", "probe_lever_arm", "probe_alpha_offset",
+                          "probe_beta_offset", "recovery_factor")
+
+
 def declared_aircraft(cfg: SensorConfig, undeclared: set[str] | None = None) -> dict:
     """The aircraft configuration a user would declare (TOML-ready dict, ``interface.md``).
 
@@ -419,7 +424,10 @@ def declared_aircraft(cfg: SensorConfig, undeclared: set[str] | None = None) -> 
         temperature["alpha_housing"] = float(cfg.alpha_housing)
     model: dict = {}
     for name in EFFECTS:
-        on = declared(name) and cfg.active(name)
+        # An error of a declared value (a lever arm, a calibration offset, the recovery) is
+        # modelled whenever it is declared, even at zero: the declared value is then right
+        # and the processing should use it (lever-arm kinematics, the calibration).
+        on = declared(name) and (cfg.active(name) or name in DECLARED_VALUE_EFFECTS)
         if on and name == "adp_time_offset":
             model[name] = {"ms": float(cfg.adp_time_offset_s * 1e3)}
         else:
