@@ -79,17 +79,26 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
 
 
 def clean_alarms(seeds: list[int]) -> tuple[int, int]:
-    """Iterations added on flights whose left-out effects are absent from the data."""
+    """Iterations added on flights whose left-out effects are absent from the data.
+
+    Left out: the flow-angle offsets and the probe lever-arm error (at zero: the nominal
+    values declared are right), and a GPS lag and ADP time offset that are zero in the data.
+    """
     off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
-           "probe_lever_arm": 0.0, "gps_lag": 0.0, "antenna_lever_arm": 0.0}
+           "probe_lever_arm": 0.0, "gps_lag": 0.0}
     alarms = 0
     for seed in seeds:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
             simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
-                                               "probe_lever_arm", "antenna_lever_arm"])
+                                               "probe_lever_arm"])
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
+            tested = sorted(doc["tested"][0] if doc["tested"] else [],
+                            key=lambda r: r["p_value"])
+            smallest = ", ".join(f"{t['effect']} {t['p_value']:.2g}" for t in tested[:3])
+            print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
+                  f"smallest p: {smallest}", flush=True)
     return alarms, len(seeds)
 
 
