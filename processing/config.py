@@ -66,6 +66,11 @@ class AircraftConfig:
     model: dict = field(default_factory=dict)
     gps_min_latency_ms: float = 22.0
     dbc: str | None = None
+    #: filter-1 options for this aircraft's IMU grade ([imu] table; field names of
+    #: processing.navigation.filter1.Filter1Options, e.g. gyro_bias_sigma_deg_h)
+    imu: dict = field(default_factory=dict)
+    #: lowest true airspeed at which the probe calibration holds (m/s)
+    tas_min_ms: float = 30.0
     source: str = "<defaults>"
 
     def models(self, effect: str) -> bool:
@@ -142,6 +147,11 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
     clock = data.get("clock", {})
     cfg.gps_min_latency_ms = _number(clock, "gps_min_latency_ms", 22.0, source, "clock")
     cfg.dbc = data.get("bus", {}).get("dbc")
+    imu = data.get("imu", {})
+    if not isinstance(imu, dict):
+        raise ConfigError(f"{source}: [imu] must be a table")
+    cfg.imu = dict(imu)
+    cfg.tas_min_ms = _number(p, "tas_min_ms", 30.0, source, "probe")
     return cfg
 
 

@@ -30,7 +30,7 @@ from processing import airdata, frames
 from processing.wind import ned_to_uvw, wind_ned
 
 QC_BITS = {
-    0: "tas_low: true airspeed under 30 m/s (probe calibration invalid)",
+    0: "tas_low: true airspeed under the probe's minimum ([probe] tas_min_ms, default 30 m/s)",
     1: "bank_beyond_valid: |roll| over 50 deg",
     2: "adp_invalid: ADP status valid bit clear",
     3: "adp_iced: ADP status iced bit set",
@@ -39,7 +39,6 @@ QC_BITS = {
     6: "no_flex_correction: wing flexure not modelled",
     7: "no_temperature_product: TAS from the thermistor without lag correction",
 }
-TAS_MIN_MS = 30.0
 BANK_MAX_DEG = 50.0
 NAV_GAP_S = 0.1
 DIHEDRAL_DEG = 6.5
@@ -137,7 +136,7 @@ def compute_wind(state) -> pd.DataFrame:
     status = adp["status"].to_numpy().astype(np.int64) if "status" in adp else \
         np.ones(t.size, np.int64)
     qc = np.zeros(t.size, np.uint32)
-    qc |= (np.nan_to_num(tas) < TAS_MIN_MS).astype(np.uint32) << 0
+    qc |= (np.nan_to_num(tas) < cfg.tas_min_ms).astype(np.uint32) << 0
     qc |= (np.abs(n["roll_deg"]) > BANK_MAX_DEG).astype(np.uint32) << 1
     qc |= ((status & 1) == 0).astype(np.uint32) << 2
     qc |= ((status & 4) != 0).astype(np.uint32) << 3

@@ -2,8 +2,7 @@
 
 Each stage's output is cached under the part of the configuration it depends on, so a probe
 of a wind-side effect reruns the wind stage only, and returning to the current model after a
-probe costs nothing. Known IMU errors of the configuration are applied to the IMU stream
-before navigation (:mod:`processing.navigation.imu_calibration`).
+probe costs nothing.
 
 With truth (a simulated flight), every run also reports its true errors: wind components,
 static temperature, heading and velocity, against the simulator's truth trajectory.
@@ -14,7 +13,6 @@ from __future__ import annotations
 import copy
 import json
 import logging
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -22,7 +20,6 @@ import pandas as pd
 from processing.diagnostics.catalogue import FLEX, NAV, TEMP, WIND
 from processing.diagnostics.loop import ChainRun
 from processing.diagnostics.streams import chain_streams
-from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.pipeline import FlightState
 
 log = logging.getLogger(__name__)
@@ -69,17 +66,6 @@ class FlightChain:
         self.fixed_std: dict | None = None
         self.runs = 0
 
-    def _flight_for(self, cfg):
-        imu = self.flight.streams.get("imu")
-        if imu is None:
-            return self.flight
-        corrected = apply_known_imu_errors(imu, cfg)
-        if corrected is imu:
-            return self.flight
-        streams = dict(self.flight.streams)
-        streams["imu"] = corrected
-        return replace(self.flight, streams=streams)
-
     def _stage(self, part: str, name: str, state: FlightState, cfg, outputs: tuple) -> None:
         """Run a stage or restore its cached outputs (products/residuals/report keys)."""
         key = (name, _key(cfg, part))
@@ -103,7 +89,7 @@ class FlightChain:
     def run(self, config, changed: str | None = None) -> ChainRun:
         self.runs += 1
         cfg = copy.deepcopy(config)
-        state = FlightState(self._flight_for(cfg), cfg)
+        state = FlightState(self.flight, cfg)
         self._stage(NAV, "navigation", state, cfg, ())
         if cfg.models("wing_flex"):
             self._stage(FLEX, "flexure", state, cfg, ())

@@ -104,9 +104,9 @@ def write_html(doc: dict, folder: Path) -> Path:
 
 
 def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
-                    folder: Path, alpha: float = 0.01, candidates=None) -> dict:
+                    folder: Path, alpha: float = 0.01, candidates=None, chain=None) -> dict:
     """The loop on one flight; writes diagnosis.json, report.html and figures."""
-    chain = FlightChain(flight, truth)
+    chain = chain or FlightChain(flight, truth)
     folder.mkdir(parents=True, exist_ok=True)
     figures = []
 

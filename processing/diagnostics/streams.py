@@ -51,8 +51,9 @@ def gps_velocity_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> Residual
     t = r["gps_time_s"].to_numpy()
     vals = r[["innovation_n_ms", "innovation_e_ms", "innovation_d_ms"]].to_numpy()
     std = r[["predicted_std_n_ms", "predicted_std_e_ms", "predicted_std_d_ms"]].to_numpy()
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 5.0
     return ResidualStream("gps_velocity", t, vals, std, ["n", "e", "d"],
-                          manoeuvre_context(nav, t), rate_hz=5.0)
+                          manoeuvre_context(nav, t), rate_hz=rate)
 
 
 def carrier_phase_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:

@@ -85,7 +85,7 @@ The per-sample loop is compiled by numba (``@njit(cache=True)``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import pandas as pd
@@ -93,7 +93,7 @@ from numba import njit
 from scipy.stats import chi2
 
 from processing import frames
-from processing.config import AircraftConfig
+from processing.config import AircraftConfig, ConfigError
 from processing.navigation import strapdown as sd
 from processing.navigation.inputs import FilterInputs, NavigationInputError
 
@@ -121,6 +121,9 @@ FLAG_NOT_RUN = 128
 _NBUF = 32
 _MAX_ROWS = 11  # 6 velocity + 3 position + 2 attitude-fix rows per epoch
 
+
+#: Initial heading uncertainty when the GPS track stands in for it in the air (crab).
+AIRBORNE_TRACK_SIGMA_DEG = 25.0
 
 @dataclass
 class Filter1Options:
@@ -185,6 +188,12 @@ class Filter1Options:
             antenna_lever_arm=config.models("antenna_lever_arm"),
             flex_vertical_sigma_ms=0.12 if config.models("wing_flex") else 0.0,
         )
+        # An aircraft's own IMU grade (an [imu] table of option names) replaces the defaults.
+        unknown = set(config.imu) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ConfigError(f"{config.source}: [imu] has unknown option(s) "
+                              f"{', '.join(sorted(unknown))}")
+        opts = replace(opts, **config.imu)
         known = config.known("gps_lag")
         if known and "ms" in known:
             opts = replace(opts, gps_lag=False, fixed_gps_lag_s=float(known["ms"]) / 1e3)
@@ -1071,9 +1080,12 @@ def align(inputs: FilterInputs, opts: Filter1Options) -> Alignment:
     speed = np.hypot(v_mean[:, 0], v_mean[:, 1])
     good = ok & (speed >= opts.align_speed_ms)
     t0 = max(imu.t_s[0], gps.t_s[0])
-    need = max(int(0.8 * opts.align_window_s / 0.2), 3)
+    # Count epochs from the receiver's own interval (5 Hz here, 1 Hz on small UAVs).
+    interval = float(np.median(np.diff(gps.t_s))) if gps.t_s.size > 1 else 0.2
+    window = max(opts.align_window_s, 3.0 * interval)
+    need = max(int(0.8 * window / interval), 3)
     for e0 in np.flatnonzero(good & (gps.t_s >= t0)):
-        win = good & (gps.t_s >= gps.t_s[e0]) & (gps.t_s <= gps.t_s[e0] + opts.align_window_s)
+        win = good & (gps.t_s >= gps.t_s[e0]) & (gps.t_s <= gps.t_s[e0] + window)
         if np.sum(win) >= need:
             break
     else:
@@ -1091,16 +1103,20 @@ def align(inputs: FilterInputs, opts: Filter1Options) -> Alignment:
     f_n = a_n - frames.gravity_ned(lat0, h0)
     on_ground = abs(float(np.mean(ve[:, 2]))) < 1.0
     both = np.all(gps.fix[:, win] >= 3, axis=0)
-    if on_ground or not np.any(both):
+    rb = inputs.antenna_m[1] - inputs.antenna_m[0]
+    # One antenna (or two at one place) has no baseline: the track is the heading then,
+    # off by the crab angle in the air, hence the wider initial uncertainty.
+    single = np.linalg.norm(rb[:2]) < 1.0
+    if on_ground or single or not np.any(both):
         track = np.arctan2(np.mean(ve[:, 1]), np.mean(ve[:, 0]))
-        heading_sigma = opts.init_heading_sigma_deg
+        heading_sigma = opts.init_heading_sigma_deg if on_ground else \
+            max(opts.init_heading_sigma_deg, AIRBORNE_TRACK_SIGMA_DEG)
         source = "gps_track" if on_ground else "gps_track_airborne"
     else:
         idx = np.flatnonzero(win)[both]
         base = _ned_offset(gps.lat_rad[0, idx], gps.lon_rad[0, idx], gps.height_m[0, idx],
                            gps.lat_rad[1, idx], gps.lon_rad[1, idx], gps.height_m[1, idx])
         b = base.mean(axis=0)
-        rb = inputs.antenna_m[1] - inputs.antenna_m[0]
         track = np.arctan2(b[1], b[0]) - np.arctan2(rb[1], rb[0])
         heading_sigma = max(opts.init_heading_sigma_deg,
                             np.rad2deg(3.0 / np.linalg.norm(rb[:2])))

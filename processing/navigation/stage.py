@@ -26,6 +26,7 @@ import logging
 import numpy as np
 
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
+from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
 from processing.navigation.smoother import smooth
 
@@ -62,7 +63,12 @@ def run_navigation(state, options: Filter1Options | None = None,
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
     cfg = state.config
     opts = options or Filter1Options.from_config(cfg)
-    inputs = build_inputs(state.flight.streams, cfg)
+    streams = dict(state.flight.streams)
+    if "imu" in streams:
+        # Known IMU errors of the configuration (tables instead of true/false) are removed
+        # from the measurements before the filter sees them.
+        streams["imu"] = apply_known_imu_errors(streams["imu"], cfg)
+    inputs = build_inputs(streams, cfg)
     fixes = state.products.get("attitude_fix")
     notes: dict = {}
     final = None
