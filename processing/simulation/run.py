@@ -67,13 +67,18 @@ def _sounding(truth, out: Path, flight_id: str) -> Path | None:
     from processing.soundings.wyoming import write_wyoming_textlist
 
     profile = truth.atmosphere.sounding_profile()
-    lat0, lon0, elev = truth.meta["origin"]
+    _, _, elev = truth.meta["origin"]
+    # Launched near the middle of the flight's area, as an operational sonde site would be
+    # for a flight planned around it.
+    airborne = truth.table["phase"].to_numpy() >= 2
+    lat0 = float(np.degrees(truth.table["lat_rad"].to_numpy()[airborne].mean()))
+    lon0 = float(np.degrees(truth.table["lon_rad"].to_numpy()[airborne].mean()))
     t0 = truth.table["gps_time_s"].iloc[0]
     launch_unix = np.round((t0 + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S) / 43200.0) * 43200.0
     launch = pd.Timestamp(launch_unix, unit="s", tz="UTC")
     sounding = Sounding(
         station_id="45004", station_name="FLIGHTMET SIMULATED SONDE",
-        lat_deg=lat0 + 0.03, lon_deg=lon0 + 0.25, elevation_m=elev, launch_time=launch,
+        lat_deg=lat0 + 0.05, lon_deg=lon0 + 0.05, elevation_m=elev, launch_time=launch,
         nominal_time=launch, source_format="simulated", source_name=flight_id,
         levels=profile[["pressure_hpa", "height_m", "temperature_c", "dewpoint_c", "rh_pct",
                         "wind_dir_deg", "wind_speed_ms"]].copy(),
