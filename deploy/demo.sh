@@ -5,4 +5,6 @@ cd "$(dirname "$0")/.."
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --disable-pip-version-check -e . 2>&1 \
   | grep -v '^WARNING: Location' || true
-exec .venv/bin/flightmet demo "$@"
+# The service on one machine with no external services (SQLite catalog, embedded broker,
+# local files), a sample simulated flight loaded; Ctrl-C stops it.
+exec .venv/bin/flightmet up "$@"

@@ -6,4 +6,6 @@ cd "$(dirname "$0")/.."
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]" 2>&1 \
   | grep -v '^WARNING: Location' || true
 .venv/bin/ruff check .
+# PostgreSQL, Redis and RabbitMQ for the service tests: started here when they are down.
+bash deploy/services.sh
 exec .venv/bin/python -m pytest -q "$@"

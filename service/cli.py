@@ -65,6 +65,17 @@ def cmd_process(args) -> int:
     return 0
 
 
+def cmd_diagnose(args) -> int:
+    from processing.diagnostics.run import diagnose
+
+    for doc in diagnose(args.input, args.report, aircraft=args.aircraft,
+                        truth_dir=args.truth, alpha=args.alpha):
+        added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
+        print(f"{doc['flight_id']}: {added or 'no effect added'}; "
+              f"unexplained: {len(doc['unexplained'])} stream(s)")
+    return 0
+
+
 def summarise_flight(flight) -> dict:
     """A few figures of an ingested flight, for a person at a terminal."""
     r = flight.report
@@ -107,6 +118,78 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _settings(args):
+    """The service settings, with ``--data``/``--host``/``--port`` overriding the environment."""
+    from service.settings import Settings
+
+    overrides = {k: v for k, v in (("data_dir", getattr(args, "data", None)),
+                                   ("host", getattr(args, "host", None)),
+                                   ("port", getattr(args, "port", None))) if v is not None}
+    return Settings(**overrides)
+
+
+def cmd_up(args) -> int:
+    """API, worker and beat on this machine with no external services."""
+    from service.up import run
+
+    return run(_settings(args), sample=not args.no_sample)
+
+
+def cmd_token_create(args) -> int:
+    from service.auth import create_token
+    from service.catalog.db import migrate
+
+    settings = _settings(args)
+    migrate(settings.catalog)
+    print(create_token(settings.catalog, args.role, args.name))
+    return 0
+
+
+def cmd_migrate(args) -> int:
+    from service.catalog.db import migrate
+
+    settings = _settings(args)
+    migrate(settings.catalog, args.revision)
+    print(f"catalog at {args.revision}: {settings.catalog.split('@')[-1]}")
+    return 0
+
+
+def cmd_reprocess(args) -> int:
+    from service.app_logic import Context, reprocess
+
+    out = reprocess(Context(_settings(args)), args.flight or None, args.force)
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _add_service_commands(sub) -> None:
+    u = sub.add_parser("up", help="the service on one machine (API, worker, beat)")
+    u.add_argument("--host")
+    u.add_argument("--port", type=int)
+    u.add_argument("--data", help="data folder (catalog, broker, storage)")
+    u.add_argument("--no-sample", action="store_true", help="do not load the sample flight")
+    u.set_defaults(func=cmd_up)
+
+    t = sub.add_parser("token", help="API tokens")
+    tsub = t.add_subparsers(dest="token_command", required=True)
+    tc = tsub.add_parser("create", help="print a new API token")
+    tc.add_argument("--role", required=True, choices=("reader", "uploader", "admin"))
+    tc.add_argument("--name", default="", help="who or what the token is for")
+    tc.add_argument("--data", help="data folder of an embedded installation")
+    tc.set_defaults(func=cmd_token_create)
+
+    m = sub.add_parser("migrate", help="bring the catalog database to the newest schema")
+    m.add_argument("--revision", default="head")
+    m.add_argument("--data", help="data folder of an embedded installation")
+    m.set_defaults(func=cmd_migrate)
+
+    r = sub.add_parser("reprocess", help="queue the archive's stale results for reprocessing")
+    r.add_argument("--flight", action="append", default=[], help="only this flight")
+    r.add_argument("--force", action="store_true", help="also results that are current")
+    r.add_argument("--data", help="data folder of an embedded installation")
+    r.set_defaults(func=cmd_reprocess)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightmet", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="log progress (JSON lines)")
@@ -134,11 +217,22 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--sounding", action="append", default=[], help="radiosonde file(s)")
     pr.set_defaults(func=cmd_process)
 
+    dg = sub.add_parser("diagnose", help="closed loop: find, add and report missing effects")
+    dg.add_argument("input", nargs="+")
+    dg.add_argument("--aircraft", required=True, help="aircraft.toml")
+    dg.add_argument("--report", required=True, help="report folder")
+    dg.add_argument("--sounding", action="append", default=[])
+    dg.add_argument("--truth", help="truth folder of a simulated drive (found by default)")
+    dg.add_argument("--alpha", type=float, default=0.01,
+                    help="false-alarm probability per iteration (default 0.01)")
+    dg.set_defaults(func=cmd_diagnose)
+
     d = sub.add_parser("demo", help="simulate a short flight and read it back")
     d.add_argument("--scenario", default="short")
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--out")
     d.set_defaults(func=cmd_demo)
+    _add_service_commands(sub)
     return p
 
 
@@ -146,10 +240,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args.verbose)
     from processing.errors import BadInput
+    from service.errors import ServiceError
 
     try:
         return args.func(args)
-    except (BadInput, FileNotFoundError) as exc:
+    except (BadInput, ServiceError, FileNotFoundError) as exc:
         print(f"flightmet: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

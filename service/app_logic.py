@@ -1,0 +1,469 @@
+"""The application layer: one function per thing a user can ask, shared by routes and CLI.
+
+Routes parse and authorise, then call one of these; ``flightmet token create``,
+``flightmet reprocess`` and ``flightmet up`` call the same functions.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import logging
+import math
+import shutil
+import tomllib
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+
+from processing.config import AircraftConfig, load_aircraft, parse_aircraft, reference_aircraft
+from processing.errors import BadInput
+from processing.ingest.drive import ArchiveLimits, open_input
+from processing.provenance import PROCESSING_VERSION
+from service import queries
+from service.catalog.db import session_scope
+from service.catalog.models import (
+    JOB_STATES,
+    AircraftConfigRow,
+    Dump,
+    Flight,
+    Job,
+    Result,
+    SoundingMatch,
+    SoundingRow,
+    utcnow,
+)
+from service.errors import BadUpload, InvalidRequest, NotFound
+from service.settings import Settings
+from service.storage import Storage, dump_key, sounding_key
+
+log = logging.getLogger(__name__)
+ARCHIVE_SUFFIXES = (".zip", ".tar", ".tgz", ".tar.gz", ".tar.bz2", ".tar.xz")
+
+
+@dataclass
+class Context:
+    """Settings, storage and the way to send a job, for one process."""
+
+    settings: Settings
+    send: Callable[[str], None] | None = None
+    _configs: dict = field(default_factory=dict)
+
+    @property
+    def catalog(self) -> str:
+        return self.settings.catalog
+
+    @cached_property
+    def storage(self) -> Storage:
+        return Storage(self.settings.storage)
+
+    def enqueue(self, job_id: str) -> None:
+        if self.send is not None:
+            self.send(job_id)
+            return
+        from service.queue import enqueue
+
+        enqueue(self.settings, job_id)
+
+    @property
+    def limits(self) -> ArchiveLimits:
+        s = self.settings
+        return ArchiveLimits(max_members=s.archive_max_members,
+                             max_total_bytes=s.archive_max_total_bytes,
+                             max_ratio=s.archive_max_ratio)
+
+
+# ------------------------------------------------------------------------------ configuration
+
+def default_config(ctx: Context) -> AircraftConfig:
+    """The aircraft configuration of dumps uploaded without one."""
+    path = ctx.settings.aircraft_file
+    return load_aircraft(path) if path else reference_aircraft()
+
+
+def parse_aircraft_text(text: str, source: str = "aircraft.toml") -> AircraftConfig:
+    try:
+        return parse_aircraft(tomllib.loads(text), source)
+    except tomllib.TOMLDecodeError as exc:
+        raise BadUpload(f"{source}: not valid TOML ({exc})") from exc
+
+
+def dump_config(ctx: Context, dump: Dump) -> AircraftConfig:
+    """The configuration a dump is processed with now (its own, or the default)."""
+    if dump.aircraft_sha256 is None:
+        return default_config(ctx)
+    if dump.aircraft_sha256 not in ctx._configs:
+        with session_scope(ctx.catalog) as s:
+            row = s.get(AircraftConfigRow, dump.aircraft_sha256)
+            ctx._configs[dump.aircraft_sha256] = parse_aircraft_text(row.text, row.name)
+    return ctx._configs[dump.aircraft_sha256]
+
+
+def store_aircraft(ctx: Context, text: str) -> str:
+    """Validate and keep an uploaded aircraft.toml; its sha256."""
+    cfg = parse_aircraft_text(text)
+    sha = hashlib.sha256(text.encode()).hexdigest()
+    try:
+        with session_scope(ctx.catalog) as s:
+            if s.get(AircraftConfigRow, sha) is None:
+                s.add(AircraftConfigRow(sha256=sha, name=cfg.name, text=text))
+    except IntegrityError:
+        log.info("aircraft configuration stored concurrently", extra={"sha256": sha})
+    return sha
+
+
+# ------------------------------------------------------------------------------ jobs
+
+def job_key(dump_id: str, config_hash: str) -> str:
+    return f"{dump_id}:{PROCESSING_VERSION}:{config_hash}"
+
+
+def ensure_job(ctx: Context, dump_id: str, kind: str, force: bool = False,
+               renew: bool = False) -> tuple[str, bool]:
+    """The job for a dump's (hash, version, configuration): an existing one, or a new one.
+
+    Without ``force`` the newest job of the same key is given back; with ``renew`` only
+    while it is still queued or running (its finished results are known to be stale).
+    """
+    with session_scope(ctx.catalog) as s:
+        dump = s.get(Dump, dump_id)
+    cfg_hash = dump_config(ctx, dump).config_hash()
+    key = job_key(dump_id, cfg_hash)
+    with session_scope(ctx.catalog) as s:
+        if not force:
+            existing = s.scalar(select(Job).where(Job.job_key == key)
+                                .order_by(Job.created_at.desc()).limit(1))
+            if existing is not None and (not renew or existing.state in ("queued",
+                                                                          "running")):
+                return existing.id, False
+        job = Job(id=uuid.uuid4().hex, dump_id=dump_id, kind=kind, state="queued",
+                  processing_version=PROCESSING_VERSION, config_hash=cfg_hash, job_key=key,
+                  force=int(force), stage="queued")
+        s.add(job)
+    send_job(ctx, job.id)
+    return job.id, True
+
+
+def send_job(ctx: Context, job_id: str) -> None:
+    """Send a job to the broker; when the broker is down the reaper sends it later."""
+    try:
+        ctx.enqueue(job_id)
+    except OSError as exc:
+        log.warning("broker unreachable, job left for the reaper",
+                    extra={"job_id": job_id, "error": str(exc)})
+        return
+    with session_scope(ctx.catalog) as s:
+        job = s.get(Job, job_id)
+        job.enqueued_at = utcnow()
+
+
+def job_status(ctx: Context, job_id: str) -> dict:
+    """What a user sees of a job."""
+    with session_scope(ctx.catalog) as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            raise NotFound(f"no job {job_id!r}")
+        return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
+                "progress": round(float(job.progress), 4), "stage": job.stage,
+                "flights": list(job.flights or []), "error": job.error,
+                "attempts": job.attempts, "processing_version": job.processing_version,
+                "config_hash": job.config_hash, "created_at": job.created_at,
+                "finished_at": job.finished_at}
+
+
+# ------------------------------------------------------------------------------ uploads
+
+def validate_dump(ctx: Context, path: Path) -> dict:
+    """Check an upload as a drive before it is kept: archive safety, and a raw log in it."""
+    contents = open_input(path, ctx.limits)
+    try:
+        listing = {"raw": [f.relative for f in contents.raw],
+                   "tables": sorted(f.relative for f in contents.tables.values()),
+                   "ignored": [{"name": f.relative, "reason": f.note} for f in contents.ignored]}
+    finally:
+        contents.close()
+    unopened = [f for f in listing["ignored"] if f["name"] == path.name]
+    if unopened and path.name.lower().endswith(ARCHIVE_SUFFIXES) and path.stat().st_size:
+        raise BadUpload(f"{path.name}: not a readable zip or tar archive (truncated or "
+                        "corrupt?)", details=listing)
+    if not listing["raw"]:
+        raise BadUpload(f"{path.name}: no raw CAN log in the upload (expected MMDDhhmm.BLF or "
+                        "another python-can log)", details=listing)
+    return listing
+
+
+def accept_upload(ctx: Context, tmp: Path, sha256: str, size: int, filename: str,
+                  aircraft_text: str | None, reprocess: bool, token_id: int | None) -> dict:
+    """Keep a received dump (validated, content-addressed) and give it a job."""
+    try:
+        listing = validate_dump(ctx, tmp)
+    except BadInput as exc:
+        raise BadUpload(str(exc), details=getattr(exc, "details", None)) from exc
+    aircraft_sha = store_aircraft(ctx, aircraft_text) if aircraft_text else None
+    key = dump_key(sha256, filename)
+    with session_scope(ctx.catalog) as s:
+        dump = s.get(Dump, sha256)
+        known = dump is not None
+    if known:
+        tmp.unlink(missing_ok=True)
+    else:
+        ctx.storage.put_file(tmp, key)
+    _record_dump(ctx, sha256, filename, size, key, aircraft_sha, token_id)
+    job_id, created = ensure_job(ctx, sha256, "upload", force=reprocess)
+    log.info("upload accepted", extra={"dump_id": sha256, "job_id": job_id, "bytes": size,
+                                       "duplicate": known, "new_job": created})
+    return {"job_id": job_id, "dump_id": sha256, "duplicate": known, "new_job": created,
+            "contents": listing}
+
+
+def _record_dump(ctx: Context, sha256: str, filename: str, size: int, key: str,
+                 aircraft_sha: str | None, token_id: int | None) -> None:
+    try:
+        with session_scope(ctx.catalog) as s:
+            dump = s.get(Dump, sha256)
+            if dump is None:
+                s.add(Dump(id=sha256, filename=filename, size_bytes=size, storage_key=key,
+                           aircraft_sha256=aircraft_sha, uploaded_by=token_id))
+            elif aircraft_sha is not None:
+                dump.aircraft_sha256 = aircraft_sha
+    except IntegrityError:
+        log.info("dump recorded concurrently", extra={"dump_id": sha256})
+
+
+def upload_path(ctx: Context, filename: str) -> Path:
+    """A fresh local path for an upload being received."""
+    return ctx.settings.work_dir / "uploads" / uuid.uuid4().hex / filename
+
+
+def discard_upload(path: Path) -> None:
+    shutil.rmtree(path.parent, ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------ flights
+
+def _flight_out(fl: Flight, res: Result | None, job: Job | None) -> dict:
+    return {"flight_id": fl.id, "dump_id": fl.dump_id, "aircraft": fl.aircraft,
+            "date": fl.utc_start.date().isoformat(), "utc_start": fl.utc_start,
+            "utc_end": fl.utc_end, "lat_deg": fl.lat_deg, "lon_deg": fl.lon_deg,
+            "state": job.state if job else "queued",
+            "processing_version": res.processing_version if res else None,
+            "config_hash": res.config_hash if res else None,
+            "products": list(res.products) if res else [],
+            "documents": list(res.documents) if res else [],
+            "current": bool(res and res.processing_version == PROCESSING_VERSION)}
+
+
+def _parse_date(text: str | None, name: str) -> dt.date | None:
+    if text is None:
+        return None
+    try:
+        return dt.date.fromisoformat(text)
+    except ValueError as exc:
+        raise InvalidRequest(f"{name} must be a date YYYY-MM-DD, not {text!r}") from exc
+
+
+def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None = None,
+                 aircraft: str | None = None, state: str | None = None,
+                 processing_version: str | None = None, limit: int = 1000) -> list[dict]:
+    """Flights with their state and the version of their current result, filtered."""
+    d0, d1 = _parse_date(date_from, "date_from"), _parse_date(date_to, "date_to")
+    if state is not None and state not in JOB_STATES:
+        raise InvalidRequest(f"state must be one of {', '.join(JOB_STATES)}")
+    q = select(Flight, Result).outerjoin(Result, Flight.result_id == Result.id)
+    if d0:
+        q = q.where(Flight.utc_start >= dt.datetime.combine(d0, dt.time(), dt.UTC))
+    if d1:
+        q = q.where(Flight.utc_start < dt.datetime.combine(d1 + dt.timedelta(days=1),
+                                                           dt.time(), dt.UTC))
+    if aircraft:
+        q = q.where(Flight.aircraft == aircraft)
+    if processing_version:
+        q = q.where(Result.processing_version == processing_version)
+    with session_scope(ctx.catalog) as s:
+        rows = s.execute(q.order_by(Flight.utc_start).limit(limit)).all()
+        jobs = _latest_jobs(s, {fl.dump_id for fl, _ in rows})
+    out = [_flight_out(fl, res, jobs.get(fl.dump_id)) for fl, res in rows]
+    return [f for f in out if state is None or f["state"] == state]
+
+
+def _latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
+    latest: dict[str, Job] = {}
+    if not dump_ids:
+        return latest
+    for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
+                         .order_by(Job.created_at)):
+        latest[job.dump_id] = job
+    return latest
+
+
+def current_result(ctx: Context, flight_id: str) -> Result:
+    with session_scope(ctx.catalog) as s:
+        fl = s.get(Flight, flight_id)
+        if fl is None:
+            raise NotFound(f"no flight {flight_id!r}")
+        res = s.get(Result, fl.result_id) if fl.result_id is not None else None
+    if res is None:
+        raise NotFound(f"flight {flight_id} has no result yet (its job has not finished)")
+    return res
+
+
+def query_product(ctx: Context, flight_id: str, product: str, start: float | None = None,
+                  end: float | None = None, variables: list[str] | None = None,
+                  rate: float | None = None, fmt: str = "json") -> tuple[bytes, str]:
+    """A product of a flight's current result, windowed, resampled and encoded."""
+    if fmt not in queries.FORMATS:
+        raise InvalidRequest(f"format must be one of {', '.join(queries.FORMATS)}")
+    if rate is not None and rate not in queries.RATES_HZ:
+        raise InvalidRequest(f"rate must be one of {queries.RATES_HZ} Hz")
+    if start is not None and end is not None and end <= start:
+        raise InvalidRequest("end must be after start")
+    res = current_result(ctx, flight_id)
+    if product not in res.products:
+        raise NotFound(f"flight {flight_id} has no {product} product: processing version "
+                       f"{res.processing_version} does not produce it yet (products: "
+                       f"{', '.join(res.products) or 'none'})")
+    table, meta = queries.read_window(ctx.storage, f"{res.storage_key}/{product}.parquet",
+                                      product, start, end, variables)
+    df = queries.resample(table, rate)
+    query = {"flight_id": flight_id, "product": product, "start": start, "end": end,
+             "vars": variables, "rate_hz": rate}
+    return queries.encode(df, fmt, meta, query), queries.MEDIA[fmt]
+
+
+def flight_document(ctx: Context, flight_id: str, name: str) -> dict:
+    """A JSON document of a flight's current result (report, radiosonde, diagnosis)."""
+    res = current_result(ctx, flight_id)
+    if name not in res.documents:
+        why = {"radiosonde": "no sounding matched this flight, or the chain does not yet "
+                             "compare with radiosondes",
+               "diagnosis": "the chain does not yet run the closed-loop diagnosis"}
+        raise NotFound(f"flight {flight_id} has no {name}.json in processing version "
+                       f"{res.processing_version}: {why.get(name, 'not produced')}")
+    return json.loads(ctx.storage.read_bytes(f"{res.storage_key}/{name}.json"))
+
+
+# ------------------------------------------------------------------------------ soundings
+
+def haversine_km(lat1, lon1, lat2, lon2) -> float:
+    p1, p2 = math.radians(lat1), math.radians(lat2)
+    dp, dl = p2 - p1, math.radians(lon2 - lon1)
+    a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    return 6371.0 * 2 * math.asin(math.sqrt(min(1.0, a)))
+
+
+def match(ctx: Context, snd: SoundingRow, fl: Flight) -> SoundingMatch | None:
+    """A match when the sounding is near the flight in time and, when both are known, place."""
+    if snd.launch_time is None:
+        return None
+    launch = snd.launch_time if snd.launch_time.tzinfo else snd.launch_time.replace(
+        tzinfo=dt.UTC)
+    start = fl.utc_start if fl.utc_start.tzinfo else fl.utc_start.replace(tzinfo=dt.UTC)
+    end = fl.utc_end if fl.utc_end.tzinfo else fl.utc_end.replace(tzinfo=dt.UTC)
+    mid = start + (end - start) / 2
+    hours = abs((launch - mid).total_seconds()) / 3600.0
+    if hours > ctx.settings.sounding_match_hours:
+        return None
+    dist = None
+    if None not in (snd.lat_deg, snd.lon_deg, fl.lat_deg, fl.lon_deg):
+        dist = haversine_km(snd.lat_deg, snd.lon_deg, fl.lat_deg, fl.lon_deg)
+        if dist > ctx.settings.sounding_match_km:
+            return None
+    return SoundingMatch(sounding_id=snd.id, flight_id=fl.id, distance_km=dist,
+                         hours_apart=round(hours, 3))
+
+
+def add_sounding(ctx: Context, tmp: Path, sha256: str, filename: str,
+                 reprocess: bool = True) -> dict:
+    """Read a sounding file (real formats), keep it, match it to flights, reprocess those."""
+    from processing.soundings import read_sounding
+
+    try:
+        soundings = read_sounding(tmp.read_bytes(), filename)
+    except BadInput as exc:
+        raise BadUpload(str(exc)) from exc
+    key = sounding_key(sha256, filename)
+    if not ctx.storage.exists(key):
+        ctx.storage.put_file(tmp, key)
+    rows = [_sounding_row(sha256, key, i, snd) for i, snd in enumerate(soundings)]
+    matched, dumps = [], set()
+    with session_scope(ctx.catalog) as s:
+        for row in rows:
+            if s.get(SoundingRow, row.id) is None:
+                s.add(row)
+        s.flush()
+        for fl in s.scalars(select(Flight)):
+            for row in rows:
+                m = match(ctx, row, fl)
+                if m is not None and s.get(SoundingMatch, (row.id, fl.id)) is None:
+                    s.add(m)
+                if m is not None:
+                    matched.append({"sounding_id": row.id, "flight_id": fl.id,
+                                    "distance_km": m.distance_km, "hours_apart": m.hours_apart})
+                    dumps.add(fl.dump_id)
+    jobs = [ensure_job(ctx, d, "sounding", force=True)[0] for d in sorted(dumps)] \
+        if reprocess else []
+    return {"soundings": [_sounding_out(r) for r in rows], "matched": matched, "jobs": jobs}
+
+
+def _sounding_row(sha: str, key: str, i: int, snd) -> SoundingRow:
+    launch = snd.launch_time or snd.nominal_time
+    return SoundingRow(id=f"{sha[:16]}-{i}", file_sha256=sha, storage_key=key, index_in_file=i,
+                       station_id=snd.station_id, station_name=snd.station_name,
+                       lat_deg=snd.lat_deg, lon_deg=snd.lon_deg,
+                       launch_time=launch.to_pydatetime() if launch is not None else None,
+                       source_format=snd.source_format, levels=len(snd.levels))
+
+
+def _sounding_out(r: SoundingRow) -> dict:
+    return {"sounding_id": r.id, "station_id": r.station_id, "station_name": r.station_name,
+            "lat_deg": r.lat_deg, "lon_deg": r.lon_deg, "launch_time": r.launch_time,
+            "source_format": r.source_format, "levels": r.levels}
+
+
+# ------------------------------------------------------------------------------ reprocessing
+
+def stale_dumps(ctx: Context) -> list[str]:
+    """Dumps with a flight whose result predates the current version or configuration."""
+    with session_scope(ctx.catalog) as s:
+        rows = s.execute(select(Flight, Result, Dump)
+                         .outerjoin(Result, Flight.result_id == Result.id)
+                         .join(Dump, Flight.dump_id == Dump.id)).all()
+    stale = set()
+    for _fl, res, dump in rows:
+        if dump.id in stale:
+            continue
+        if res is None or res.processing_version != PROCESSING_VERSION or \
+                res.config_hash != dump_config(ctx, dump).config_hash():
+            stale.add(dump.id)
+    return sorted(stale)
+
+
+def reprocess(ctx: Context, flight_ids: list[str] | None = None, force: bool = False,
+              kind: str = "reprocess") -> dict:
+    """A job per dump needing it: the stale ones, or the named flights' (``force`` always)."""
+    if flight_ids:
+        with session_scope(ctx.catalog) as s:
+            flights = [s.get(Flight, f) for f in flight_ids]
+        missing = [f for f, fl in zip(flight_ids, flights, strict=True) if fl is None]
+        if missing:
+            raise NotFound(f"no flight(s) {', '.join(missing)}")
+        dumps = sorted({fl.dump_id for fl in flights})
+        if not force:
+            stale = set(stale_dumps(ctx))
+            dumps = [d for d in dumps if d in stale]
+    else:
+        dumps = stale_dumps(ctx) if not force else _all_dumps_with_flights(ctx)
+    jobs = [ensure_job(ctx, d, kind, force=force, renew=True) for d in dumps]
+    return {"dumps": dumps, "jobs": [j for j, _ in jobs],
+            "new_jobs": sum(1 for _, new in jobs if new)}
+
+
+def _all_dumps_with_flights(ctx: Context) -> list[str]:
+    with session_scope(ctx.catalog) as s:
+        return sorted(set(s.scalars(select(Flight.dump_id))))

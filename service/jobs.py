@@ -1,0 +1,520 @@
+"""Running a job, finding lost ones, and the nightly reprocessing: the workers' application layer.
+
+A job is claimed in the catalog with a conditional update (queued, or running with a stale
+heartbeat), so a message delivered twice runs once. While it runs a thread beats the
+heartbeat; the reaper re-queues a job whose heartbeat stopped (its worker died) up to
+``max_attempts``. Results are published to a folder of their own and switched in with one
+catalog transaction that also checks the job is still this attempt's: nothing partial or
+duplicated becomes visible. Bad input fails the job with its reason; transient faults are
+raised as ``Transient`` for the task to retry with backoff.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import logging
+import os
+import shutil
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import or_, select, update
+from sqlalchemy.exc import IntegrityError, OperationalError
+
+from processing.errors import BadInput
+from processing.ingest.drive import open_input
+from processing.ingest.flights import DECODER_VERSION, Flight, IngestResult, ingest
+from processing.pipeline import process
+from processing.provenance import PROCESSING_VERSION, file_sha256
+from service.app_logic import Context, dump_config, match, send_job
+from service.catalog.db import session_scope
+from service.catalog.models import Dump, Job, NightlyRun, Result, SoundingMatch, SoundingRow, utcnow
+from service.catalog.models import Flight as FlightRow
+from service.storage import ingest_cache_key, result_key
+
+log = logging.getLogger(__name__)
+
+
+class Transient(Exception):
+    """A fault worth retrying (storage, database or broker briefly unavailable)."""
+
+
+class LostClaim(Exception):
+    """This attempt no longer owns the job (the reaper gave it to another)."""
+
+
+TRANSIENT = (OSError, OperationalError, Transient)
+
+
+@dataclass
+class Claim:
+    job_id: str
+    owner: str
+    attempt: int
+
+
+def owner_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+# ------------------------------------------------------------------------------ claiming
+
+def claim(ctx: Context, job_id: str) -> Claim | None:
+    """Take a job for this process, or None when it is done, failed or someone else's."""
+    now = utcnow()
+    stale = now - dt.timedelta(seconds=ctx.settings.stale_after_s)
+    with session_scope(ctx.catalog) as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            log.warning("message for an unknown job", extra={"job_id": job_id})
+            return None
+        attempt = job.attempts + 1
+        owner = f"{owner_name()}:a{attempt}"
+        rows = s.execute(update(Job).where(
+            Job.id == job_id, Job.attempts == attempt - 1,
+            or_(Job.state == "queued", (Job.state == "running") & (Job.heartbeat_at < stale)),
+        ).values(state="running", attempts=Job.attempts + 1, worker=owner, started_at=now,
+                 heartbeat_at=now, stage="starting", progress=0.0)).rowcount
+    if rows != 1:
+        log.info("job not claimed (done, failed or running elsewhere)", extra={"job_id": job_id})
+        return None
+    c = Claim(job_id, owner, attempt)
+    if c.attempt > ctx.settings.max_attempts:
+        fail(ctx, c, "too_many_attempts", 500,
+             f"gave up after {ctx.settings.max_attempts} attempts (each worker died or timed "
+             "out running it)")
+        return None
+    return c
+
+
+def _owned(c: Claim):
+    return (Job.id == c.job_id) & (Job.worker == c.owner) & (Job.state == "running")
+
+
+def set_progress(ctx: Context, c: Claim, fraction: float, stage: str) -> None:
+    with session_scope(ctx.catalog) as s:
+        n = s.execute(update(Job).where(_owned(c)).values(
+            progress=min(max(float(fraction), 0.0), 1.0), stage=stage[:100],
+            heartbeat_at=utcnow())).rowcount
+    if n != 1:
+        raise LostClaim(c.job_id)
+
+
+def fail(ctx: Context, c: Claim, code: str, status: int, message: str,
+         details=None) -> None:
+    """Record a failed job with an error in the API's error schema."""
+    error = {"status": status, "code": code, "message": message, "details": details}
+    with session_scope(ctx.catalog) as s:
+        s.execute(update(Job).where(_owned(c)).values(
+            state="failed", error=error, finished_at=utcnow(), stage="failed"))
+    log.warning("job failed", extra={"job_id": c.job_id, "code": code, "reason": message})
+
+
+def release(ctx: Context, c: Claim, reason: str) -> None:
+    """Give a job back to the queue (before a retry)."""
+    with session_scope(ctx.catalog) as s:
+        s.execute(update(Job).where(_owned(c)).values(
+            state="queued", worker=None, stage=f"retrying: {reason}"[:100]))
+
+
+class Heartbeat(threading.Thread):
+    """Beats a claimed job's heartbeat until stopped."""
+
+    def __init__(self, ctx: Context, c: Claim):
+        super().__init__(daemon=True, name=f"heartbeat-{c.job_id}")
+        self.ctx, self.claim, self.stop = ctx, c, threading.Event()
+        self.lost = False
+
+    def run(self) -> None:
+        while not self.stop.wait(self.ctx.settings.heartbeat_s):
+            try:
+                with session_scope(self.ctx.catalog) as s:
+                    n = s.execute(update(Job).where(_owned(self.claim))
+                                  .values(heartbeat_at=utcnow())).rowcount
+            except OperationalError as exc:
+                log.warning("heartbeat not written", extra={"job_id": self.claim.job_id,
+                                                            "error": str(exc)})
+                continue
+            if n != 1:
+                self.lost = True
+                return
+
+
+# ------------------------------------------------------------------------------ ingest cache
+
+def decode_key(cfg) -> str:
+    """What decoding depends on besides the dump: decoder version, DBC bytes, GPS latency."""
+    from processing.bus.codec import load_bus
+
+    bus = load_bus(cfg.dbc)
+    blob = f"{DECODER_VERSION}|{file_sha256(Path(bus.path))}|{cfg.gps_min_latency_ms}"
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer, np.floating, np.bool_)):
+        return o.item()
+    if isinstance(o, (Path, pd.Timestamp)):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def save_ingest(ctx: Context, result: IngestResult, key: str, scratch: Path) -> None:
+    """Decoded streams as Parquet per flight plus the whole report, under ``key``."""
+    d = scratch / "ingest-cache"
+    for fl in result.flights:
+        fdir = d / fl.flight_id
+        fdir.mkdir(parents=True, exist_ok=True)
+        for name, table in fl.streams.items():
+            table.to_parquet(fdir / f"{name}.parquet", index=False)
+        (fdir / "flight.json").write_text(json.dumps(fl.report, default=_jsonable))
+    (d / "ingest_result.json").write_text(json.dumps(result.report, default=_jsonable))
+    ctx.storage.publish_dir(d, key)
+
+
+def load_ingest(ctx: Context, key: str, scratch: Path) -> IngestResult | None:
+    """The cached IngestResult under ``key``, or None when there is none."""
+    if not ctx.storage.exists(f"{key}/ingest_result.json"):
+        return None
+    local = ctx.storage.fetch(key, scratch / "ingest-cache-in")
+    report = json.loads((local / "ingest_result.json").read_text())
+    flights = []
+    for fr in report["flights"]:
+        fdir = local / fr["flight_id"]
+        streams = {p.stem: pd.read_parquet(p) for p in sorted(fdir.glob("*.parquet"))}
+        flights.append(Flight(fr["flight_id"], [], streams,
+                              json.loads((fdir / "flight.json").read_text())))
+    return IngestResult(flights, report)
+
+
+def ingest_with_cache(ctx: Context, dump_path: Path, dump_id: str, cfg, scratch: Path,
+                      ) -> IngestResult:
+    key = ingest_cache_key(dump_id, decode_key(cfg))
+    cached = load_ingest(ctx, key, scratch)
+    if cached is not None:
+        log.info("decoded streams from the cache", extra={"dump_id": dump_id, "key": key})
+        return cached
+    result = ingest(dump_path, bus_path=cfg.dbc, min_latency_s=cfg.gps_min_latency_ms / 1000.0)
+    save_ingest(ctx, result, key, scratch)
+    return result
+
+
+def drive_listing(path: Path) -> dict | None:
+    """What an input holds (for the report of a dump that could not be read)."""
+    try:
+        contents = open_input(path)
+    except BadInput:
+        return None
+    try:
+        return {"raw": [f.relative for f in contents.raw],
+                "tables": sorted(f.relative for f in contents.tables.values()),
+                "ignored": [{"name": f.relative, "reason": f.note} for f in contents.ignored]}
+    finally:
+        contents.close()
+
+
+# ------------------------------------------------------------------------------ running
+
+def record_flights(ctx: Context, dump: Dump, cfg, result: IngestResult) -> None:
+    """Catalog rows for the flights found (times, aircraft, where they flew)."""
+    with session_scope(ctx.catalog) as s:
+        for fl in result.flights:
+            r = fl.report
+            row = s.get(FlightRow, fl.flight_id) or FlightRow(id=fl.flight_id)
+            row.dump_id, row.aircraft = dump.id, cfg.name
+            row.utc_start = dt.datetime.fromisoformat(r["utc_start"])
+            row.utc_end = dt.datetime.fromisoformat(r["utc_end"])
+            g = fl.streams.get("gps1")
+            if g is not None and len(g):
+                row.lat_deg = float(np.nanmedian(g["lat_deg"]))
+                row.lon_deg = float(np.nanmedian(g["lon_deg"]))
+            s.merge(row)
+
+
+def soundings_for(ctx: Context, flight_ids: list[str]) -> list:
+    """Soundings near these flights (matched now against every stored sounding)."""
+    from processing.soundings import read_sounding
+
+    found = {}
+    with session_scope(ctx.catalog) as s:
+        flights = [s.get(FlightRow, f) for f in flight_ids]
+        for snd in s.scalars(select(SoundingRow)):
+            for fl in flights:
+                m = match(ctx, snd, fl)
+                if m is None:
+                    continue
+                if s.get(SoundingMatch, (snd.id, fl.id)) is None:
+                    s.add(m)
+                found[snd.id] = snd
+    out = []
+    for snd in found.values():
+        parsed = read_sounding(ctx.storage.read_bytes(snd.storage_key),
+                               snd.storage_key.rsplit("/", 1)[-1])
+        out.append(parsed[snd.index_in_file])
+    return out
+
+
+def already_current(ctx: Context, job: Job) -> list[str] | None:
+    """The dump's flights when all already have results of this version and configuration."""
+    with session_scope(ctx.catalog) as s:
+        rows = s.execute(select(FlightRow, Result).outerjoin(
+            Result, FlightRow.result_id == Result.id).where(FlightRow.dump_id == job.dump_id)
+        ).all()
+    if not rows:
+        return None
+    for _fl, res in rows:
+        if res is None or res.processing_version != job.processing_version or \
+                res.config_hash != job.config_hash:
+            return None
+    return sorted(fl.id for fl, _ in rows)
+
+
+@dataclass
+class Published:
+    flight_id: str
+    key: str
+    products: list[str]
+    documents: list[str]
+
+
+def publish(ctx: Context, c: Claim, job: Job, outputs) -> list[Published]:
+    """Put every flight's folder in storage under this attempt's own key."""
+    done = []
+    for out in outputs:
+        key = result_key(PROCESSING_VERSION, job.config_hash, out.flight_id,
+                         f"{job.id}-a{c.attempt}")
+        docs = sorted(p.stem for p in out.folder.glob("*.json"))
+        ctx.storage.publish_dir(out.folder, key)
+        done.append(Published(out.flight_id, key, list(out.products), docs))
+    return done
+
+
+def switch(ctx: Context, c: Claim, job: Job, published: list[Published]) -> None:
+    """One transaction: result rows, flights pointed at them, the job succeeded."""
+    now = utcnow()
+    with session_scope(ctx.catalog) as s:
+        owned = s.scalar(select(Job).where(_owned(c)).with_for_update())
+        if owned is None:
+            raise LostClaim(c.job_id)
+        for out in published:
+            res = Result(flight_id=out.flight_id, job_id=job.id, dump_id=job.dump_id,
+                         processing_version=PROCESSING_VERSION, config_hash=job.config_hash,
+                         storage_key=out.key, products=out.products, documents=out.documents)
+            s.add(res)
+            s.flush()
+            fl = s.get(FlightRow, out.flight_id)
+            if fl.result_id is not None:
+                old = s.get(Result, fl.result_id)
+                old.state, old.superseded_at = "previous", now
+            fl.result_id = res.id
+        owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
+        owned.finished_at, owned.flights = now, [o.flight_id for o in published]
+
+
+def remove_leftovers(ctx: Context, c: Claim, job: Job, flight_ids: list[str]) -> None:
+    """Folders that earlier, dead attempts of this job left under its flights."""
+    for fid in flight_ids:
+        parent = result_key(PROCESSING_VERSION, job.config_hash, fid, "x").rsplit("/", 1)[0]
+        for name in ctx.storage.list(parent):
+            if name.startswith(job.id) and name != f"{job.id}-a{c.attempt}":
+                ctx.storage.remove(f"{parent}/{name}")
+
+
+def execute(ctx: Context, c: Claim) -> None:
+    """Ingest, run the chain, publish, switch: the body of a claimed job."""
+    with session_scope(ctx.catalog) as s:
+        job = s.get(Job, c.job_id)
+        dump = s.get(Dump, job.dump_id)
+    if not job.force and (done := already_current(ctx, job)):
+        with session_scope(ctx.catalog) as s:
+            s.execute(update(Job).where(_owned(c)).values(
+                state="succeeded", progress=1.0, stage="already current", flights=done,
+                finished_at=utcnow()))
+        return
+    cfg = dump_config(ctx, dump)
+    scratch = ctx.settings.work_dir / "jobs" / f"{job.id}-a{c.attempt}"
+    for old in scratch.parent.glob(f"{job.id}-a*"):
+        shutil.rmtree(old, ignore_errors=True)
+    scratch.mkdir(parents=True)
+    try:
+        local = ctx.storage.fetch(dump.storage_key, scratch / "dump" / dump.filename)
+        set_progress(ctx, c, 0.01, "ingest")
+        try:
+            ingested = ingest_with_cache(ctx, local, dump.id, cfg, scratch)
+        except BadInput as exc:
+            fail(ctx, c, "bad_input", 422, str(exc), {"contents": drive_listing(local)})
+            return
+        record_flights(ctx, dump, cfg, ingested)
+        soundings = soundings_for(ctx, [f.flight_id for f in ingested.flights])
+        progress = _progress(ctx, c)
+        outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
+                          progress=progress, ingested=ingested)
+        set_progress(ctx, c, 0.99, "publishing")
+        published = publish(ctx, c, job, outputs)
+        switch(ctx, c, job, published)
+        remove_leftovers(ctx, c, job, [o.flight_id for o in outputs])
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _progress(ctx: Context, c: Claim):
+    """The pipeline's progress callback: 5 %..98 % of the job, written at most twice a second."""
+    last = {"t": 0.0, "stage": None}
+
+    def callback(fraction: float, stage: str) -> None:
+        now = time.monotonic()
+        if stage != last["stage"] or now - last["t"] > 0.5:
+            set_progress(ctx, c, 0.05 + 0.93 * fraction, stage)
+            last.update(t=now, stage=stage)
+        if ctx.settings.job_pause_s:
+            time.sleep(ctx.settings.job_pause_s)
+
+    return callback
+
+
+def run_job(ctx: Context, job_id: str) -> str:
+    """Claim and run a job; returns its final state. Transient faults raise ``Transient``."""
+    from celery.exceptions import SoftTimeLimitExceeded
+
+    c = claim(ctx, job_id)
+    if c is None:
+        return "skipped"
+    beat = Heartbeat(ctx, c)
+    beat.start()
+    log.info("job started", extra={"job_id": job_id, "attempt": c.attempt, "owner": c.owner})
+    try:
+        execute(ctx, c)
+    except LostClaim:
+        log.warning("job taken over by another attempt", extra={"job_id": job_id})
+        return "lost"
+    except SoftTimeLimitExceeded:
+        fail(ctx, c, "time_limit", 500, f"the job ran past its time limit of "
+             f"{ctx.settings.job_soft_time_limit_s} s")
+        return "failed"
+    except BadInput as exc:
+        fail(ctx, c, "bad_input", 422, str(exc))
+        return "failed"
+    except TRANSIENT as exc:
+        if c.attempt >= ctx.settings.max_attempts:
+            fail(ctx, c, "transient_fault", 503, f"gave up after {c.attempt} attempts: {exc}")
+            return "failed"
+        release(ctx, c, str(exc))
+        raise Transient(str(exc)) from exc
+    except Exception as exc:
+        fail(ctx, c, "internal_error", 500, f"flightmet failed processing this dump "
+             f"({type(exc).__name__}: {exc}); this is a fault of flightmet, not of the dump")
+        raise
+    finally:
+        beat.stop.set()
+    log.info("job finished", extra={"job_id": job_id, "attempt": c.attempt})
+    return "succeeded"
+
+
+# ------------------------------------------------------------------------------ reaper
+
+def broker_queue_length(ctx: Context) -> int | None:
+    """Messages waiting in the broker's queue (None when the broker cannot say)."""
+    from service.queue import make_celery
+
+    app = make_celery(ctx.settings)
+    try:
+        with app.connection_for_write() as conn:
+            return conn.default_channel.queue_declare(ctx.settings.queue, passive=True
+                                                      ).message_count
+    except Exception as exc:  # noqa: BLE001 - any broker fault means "unknown"
+        log.info("broker queue length unknown", extra={"error": str(exc)})
+        return None
+
+
+def reap(ctx: Context) -> dict:
+    """Re-queue jobs whose worker died, and jobs whose message the broker lost."""
+    now = utcnow()
+    stale = now - dt.timedelta(seconds=ctx.settings.stale_after_s)
+    requeue, failed = [], []
+    with session_scope(ctx.catalog) as s:
+        for job in s.scalars(select(Job).where(Job.state == "running",
+                                               Job.heartbeat_at < stale)):
+            if job.attempts >= ctx.settings.max_attempts:
+                job.state, job.finished_at, job.stage = "failed", now, "failed"
+                job.error = {"status": 500, "code": "worker_lost", "details": None,
+                             "message": f"the worker running it died {job.attempts} times"}
+                failed.append(job.id)
+            else:
+                job.state, job.worker = "queued", None
+                job.stage = "re-queued: its worker stopped beating"
+                requeue.append(job.id)
+    lost = _lost_queued(ctx, now)
+    for job_id in requeue + lost:
+        send_job(ctx, job_id)
+    if requeue or failed or lost:
+        log.warning("reaper", extra={"requeued": requeue, "failed": failed, "resent": lost})
+    return {"requeued": requeue, "failed": failed, "resent": lost}
+
+
+def _lost_queued(ctx: Context, now: dt.datetime) -> list[str]:
+    """Queued jobs never sent, or sent long ago while the broker's queue is empty."""
+    old = now - dt.timedelta(seconds=ctx.settings.requeue_queued_after_s)
+    with session_scope(ctx.catalog) as s:
+        unsent = list(s.scalars(select(Job.id).where(Job.state == "queued",
+                                                     Job.enqueued_at.is_(None))))
+        waiting = list(s.scalars(select(Job.id).where(Job.state == "queued",
+                                                      Job.enqueued_at < old)))
+    if waiting and broker_queue_length(ctx) == 0:
+        unsent += waiting
+    return unsent
+
+
+# ------------------------------------------------------------------------------ nightly
+
+def due_night(ctx: Context, now: dt.datetime) -> str:
+    """The date of the latest nightly run time at or before ``now``."""
+    at = now.replace(hour=ctx.settings.nightly_hour_utc, minute=0, second=0, microsecond=0)
+    if at > now:
+        at -= dt.timedelta(days=1)
+    return at.date().isoformat()
+
+
+def nightly(ctx: Context, now: dt.datetime | None = None, trigger: str = "beat") -> dict:
+    """Reprocess the stale archive once per night; a missed night runs at the next check.
+
+    The night's row in ``nightly_runs`` is the lock: a second beat process (or a second check
+    the same night) fails to insert it and does nothing.
+    """
+    now = now or utcnow()
+    night = due_night(ctx, now)
+    try:
+        with session_scope(ctx.catalog) as s:
+            s.add(NightlyRun(night=night, trigger=trigger, started_at=now))
+    except IntegrityError:
+        return {"night": night, "ran": False}
+    from service.app_logic import reprocess
+
+    out = reprocess(ctx, kind="nightly")
+    removed = remove_old_results(ctx, now)
+    with session_scope(ctx.catalog) as s:
+        row = s.get(NightlyRun, night)
+        row.jobs, row.removed_results = len(out["jobs"]), removed
+    log.info("nightly reprocessing", extra={"night": night, "jobs": len(out["jobs"]),
+                                            "removed_results": removed})
+    return {"night": night, "ran": True, **out, "removed_results": removed}
+
+
+def remove_old_results(ctx: Context, now: dt.datetime) -> int:
+    """Delete results superseded longer ago than ``keep_previous_days``."""
+    cutoff = now - dt.timedelta(days=ctx.settings.keep_previous_days)
+    with session_scope(ctx.catalog) as s:
+        old = list(s.scalars(select(Result).where(Result.state == "previous",
+                                                  Result.superseded_at < cutoff)))
+        for res in old:
+            ctx.storage.remove(res.storage_key)
+            res.state = "deleted"
+    return len(old)

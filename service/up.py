@@ -1,0 +1,181 @@
+"""``flightmet up``: API, worker and beat on one machine with no external services.
+
+The catalog is SQLite, storage a local folder and the broker kombu's SQLAlchemy transport
+on SQLite, all under ``--data``. On the first start an admin token is printed and a sample
+simulated flight is uploaded, so a new user sees results at once. The three processes are
+supervised: when one stops, the others are stopped too.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import httpx
+from sqlalchemy import func, select
+
+from service import app_logic
+from service.auth import create_token
+from service.catalog.db import migrate, session_scope
+from service.catalog.models import Dump, Token
+from service.settings import Settings
+from service.storage import file_sha256_and_size
+
+log = logging.getLogger(__name__)
+THREAD_PINS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+               "NUMBA_NUM_THREADS": "1"}
+
+
+def prepare(settings: Settings) -> None:
+    """Folders, the catalog at the newest migration, and a WAL-mode broker database."""
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.work_dir.mkdir(parents=True, exist_ok=True)
+    migrate(settings.catalog)
+    if settings.broker.startswith("sqla+sqlite:///"):
+        with sqlite3.connect(settings.broker.split("///", 1)[1]) as db:
+            db.execute("PRAGMA journal_mode=WAL")
+
+
+def child_env(settings: Settings) -> dict[str, str]:
+    return {**os.environ, **settings.child_env(), **THREAD_PINS}
+
+
+def commands(settings: Settings) -> dict[str, list[str]]:
+    """The command line of each process ``up`` runs."""
+    py = sys.executable
+    return {
+        "api": [py, "-m", "uvicorn", "--factory", "service.api:create_app", "--host",
+                settings.host, "--port", str(settings.port), "--log-level", "warning"],
+        "worker": [py, "-m", "celery", "-A", "workers.celery_app", "worker", "-Q",
+                   settings.queue, "--concurrency", str(settings.worker_concurrency),
+                   "--loglevel", settings.log_level, "-n", f"flightmet-{os.getpid()}@%h"],
+        "beat": [py, "-m", "celery", "-A", "workers.celery_app", "beat", "--loglevel",
+                 settings.log_level, "--schedule",
+                 str(settings.data_dir / "celerybeat-schedule")],
+    }
+
+
+def start(settings: Settings, names=("api", "worker", "beat")) -> dict[str, subprocess.Popen]:
+    env = child_env(settings)
+    cmds = commands(settings)
+    return {n: subprocess.Popen(cmds[n], env=env, start_new_session=True) for n in names}
+
+
+def stop(procs: dict[str, subprocess.Popen], timeout: float = 15.0) -> None:
+    """SIGTERM each child (a warm shutdown), then SIGKILL its group after ``timeout``."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + timeout
+    for p in procs.values():
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def wait_healthy(base_url: str, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{base_url}/healthz", timeout=2.0).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"the API did not answer at {base_url} within {timeout:.0f} s")
+
+
+def first_token(settings: Settings) -> str | None:
+    """An admin token when the catalog has none yet (printed once, stored hashed)."""
+    with session_scope(settings.catalog) as s:
+        if s.scalar(select(func.count()).select_from(Token)):
+            return None
+    return create_token(settings.catalog, "admin", "first start")
+
+
+def sample_upload(ctx: app_logic.Context) -> dict | None:
+    """Simulate the 'short' scenario and upload it, when the catalog holds no dump yet."""
+    with session_scope(ctx.catalog) as s:
+        if s.scalar(select(func.count()).select_from(Dump)):
+            return None
+    from processing.errors import BadInput
+    from processing.simulation.run import simulate
+
+    with tempfile.TemporaryDirectory(dir=ctx.settings.work_dir) as tmp:
+        tmp = Path(tmp)
+        try:
+            simulate("short", 1, tmp / "sim")
+        except (BadInput, ValueError, OSError) as exc:
+            log.warning("no sample flight: the simulator failed", extra={"error": str(exc)})
+            return None
+        archive = app_logic.upload_path(ctx, "sample-short-1.zip")
+        archive.parent.mkdir(parents=True)
+        zip_folder(tmp / "sim" / "drive", archive)
+        sha, size = file_sha256_and_size(archive)
+        aircraft = (tmp / "sim" / "aircraft.toml").read_text()
+        try:
+            return app_logic.accept_upload(ctx, archive, sha, size, archive.name, aircraft,
+                                           False, None)
+        finally:
+            app_logic.discard_upload(archive)
+
+
+def zip_folder(folder: Path, archive: Path) -> None:
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                zf.write(p, p.relative_to(folder).as_posix())
+
+
+def run(settings: Settings, sample: bool = True) -> int:
+    """Start everything, print where it is, supervise until a signal or a child stops."""
+    prepare(settings)
+    procs = start(settings)
+    stopping = {"flag": False}
+
+    def on_signal(signum, _frame):
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    base = f"http://{settings.host}:{settings.port}"
+    try:
+        wait_healthy(base)
+        _announce(settings, base, sample)
+        while not stopping["flag"]:
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                print(f"flightmet up: {', '.join(dead)} stopped; stopping the rest",
+                      file=sys.stderr)
+                return 1
+            time.sleep(0.5)
+        return 0
+    finally:
+        stop(procs)
+
+
+def _announce(settings: Settings, base: str, sample: bool) -> None:
+    token = first_token(settings)
+    print(f"flightmet up: API {base}  (OpenAPI {base}/docs, metrics {base}/metrics)")
+    print(f"flightmet up: data in {settings.data_dir}")
+    if token:
+        print(f"flightmet up: admin token (shown once): {token}")
+    else:
+        print("flightmet up: new tokens with: flightmet token create --role reader "
+              f"--data {settings.data_dir}")
+    if sample:
+        out = sample_upload(app_logic.Context(settings))
+        if out:
+            print(f"flightmet up: sample flight uploaded: job {out['job_id']} "
+                  f"(GET {base}/api/v1/jobs/{out['job_id']})")
+    sys.stdout.flush()

@@ -1,0 +1,243 @@
+"""Real-process fixtures for the service tests: a sample dump, its `flightmet process` output,
+and stacks of uvicorn + Celery worker + beat on the embedded broker or on Redis/PostgreSQL.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service import app_logic
+from service.auth import create_token
+from service.settings import Settings
+from service.up import child_env, commands, prepare, stop, wait_healthy
+
+ROOT = Path(__file__).resolve().parents[2]
+PG_ADMIN_URLS = ("postgresql+psycopg://postgres@127.0.0.1:5432/test",
+                 "postgresql+psycopg://root@127.0.0.1:5432/test")
+REDIS_URL = "redis://127.0.0.1:6379/0"
+FAST = {"heartbeat_s": 0.5, "stale_after_s": 3.0, "reaper_period_s": 1.0,
+        "requeue_queued_after_s": 5.0, "retry_backoff_s": 0.5, "nightly_check_period_s": 3600,
+        "max_upload_bytes": 8 * 1024**2, "job_soft_time_limit_s": 120, "job_time_limit_s": 150,
+        "broker_visibility_timeout_s": 200, "log_level": "WARNING"}
+
+
+def zip_folder(folder: Path, archive: Path) -> Path:
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                zf.write(p, p.relative_to(folder).as_posix())
+    return archive
+
+
+def busgen_dump(path: Path, seconds: float = 60.0, seed: int = 0) -> Path:
+    """A hand-made single-file dump (tests/busgen.py), independent of the simulator."""
+    from processing.bus.blf import write_blf
+    from tests.busgen import make_log
+
+    log = make_log(seconds, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_blf(path, log.logger_time_s, log.ids, log.payload)
+    return path
+
+
+def other_dump(tmp: Path) -> tuple[Path, Path | None]:
+    """A second dump with another flight: the simulator's seed 2 (busgen's log without it)."""
+    try:
+        from processing.simulation.run import simulate
+
+        simulate("short", 2, tmp / "sim2")
+    except Exception as exc:  # noqa: BLE001 - the simulator is being finished elsewhere
+        print(f"simulator unavailable ({exc}); using the busgen log")
+        return busgen_dump(tmp / "bus" / "04300200.BLF"), None
+    return zip_folder(tmp / "sim2" / "drive", tmp / "drive2.zip"), tmp / "sim2" / "aircraft.toml"
+
+
+@dataclass
+class Sample:
+    dump: Path
+    aircraft: Path | None
+    reference: Path  # what `flightmet process` wrote
+    sounding: Path | None = None  # the simulator's radiosonde beside the flight
+
+
+@pytest.fixture(scope="session")
+def sample(tmp_path_factory) -> Sample:
+    """The 'short' simulated flight zipped as a drive (busgen's log if the simulator fails),
+    and the output of `flightmet process` on it."""
+    d = tmp_path_factory.mktemp("sample")
+    try:
+        from processing.simulation.run import simulate
+
+        simulate("short", 1, d / "sim")
+        dump = zip_folder(d / "sim" / "drive", d / "drive.zip")
+        aircraft = d / "sim" / "aircraft.toml"
+        sounding = next(iter(sorted((d / "sim" / "soundings").glob("*"))), None)
+    except Exception as exc:  # noqa: BLE001 - the simulator is being finished elsewhere
+        print(f"simulator unavailable ({exc}); using the busgen log")
+        dump, aircraft, sounding = busgen_dump(d / "04300200.BLF"), None, None
+    ref = d / "reference"
+    cmd = [sys.executable, "-m", "service.cli", "process", str(dump), "--out", str(ref),
+           "--aircraft", str(aircraft)] if aircraft else None
+    if cmd is None:
+        from processing.config import EFFECT_NAMES
+
+        toml = d / "reference.toml"
+        toml.write_text('[positions]\ngps1 = [-4.0, -9.0, -0.6]\ngps2 = [-4.0, 9.0, -0.6]\n'
+                        'probe = [-2.6, 8.4, 0.4]\n[model]\n'
+                        + "".join(f"{e} = true\n" for e in EFFECT_NAMES))
+        aircraft = toml
+        cmd = [sys.executable, "-m", "service.cli", "process", str(dump), "--out", str(ref),
+               "--aircraft", str(toml)]
+    subprocess.run(cmd, check=True, cwd=ROOT, timeout=300)
+    return Sample(dump, aircraft, ref, sounding)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Stack:
+    """uvicorn, a Celery worker and beat as separate processes over one settings object."""
+
+    settings: Settings
+    procs: dict = field(default_factory=dict)
+    tokens: dict = field(default_factory=dict)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.settings.host}:{self.settings.port}"
+
+    @property
+    def ctx(self) -> app_logic.Context:
+        return app_logic.Context(self.settings)
+
+    def start(self, *names) -> None:
+        env = child_env(self.settings)
+        cmds = commands(self.settings)
+        for n in names or ("api", "worker", "beat"):
+            self.procs[n] = subprocess.Popen(cmds[n], env=env, cwd=ROOT,
+                                             start_new_session=True)
+        if "api" in (names or ("api",)):
+            wait_healthy(self.url, 60)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL a process and its children (a worker host dying)."""
+        p = self.procs.pop(name)
+        os.killpg(p.pid, 9)
+        p.wait()
+
+    def client(self, role: str = "admin") -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=30.0,
+                            headers={"Authorization": f"Bearer {self.tokens[role]}"})
+
+    def upload(self, path: Path, aircraft: Path | None = None, role="uploader", **params):
+        files = {"file": (path.name, path.read_bytes())}
+        if aircraft:
+            files["aircraft"] = ("aircraft.toml", aircraft.read_bytes())
+        with self.client(role) as c:
+            return c.post("/api/v1/uploads", files=files, params=params)
+
+    def wait_job(self, job_id: str, timeout: float = 90.0, states=("succeeded", "failed")):
+        deadline = time.monotonic() + timeout
+        with self.client("reader") as c:
+            while time.monotonic() < deadline:
+                job = c.get(f"/api/v1/jobs/{job_id}").json()
+                if job["state"] in states:
+                    return job
+                time.sleep(0.2)
+        raise AssertionError(f"job {job_id} still {job['state']} after {timeout} s: {job}")
+
+    def stop(self) -> None:
+        stop(self.procs, timeout=10)
+        self.procs.clear()
+
+
+def make_stack(tmp: Path, **overrides) -> Stack:
+    settings = Settings(data_dir=tmp, port=free_port(), queue=f"flightmet-{uuid.uuid4().hex[:8]}",
+                        **{**FAST, **overrides})
+    prepare(settings)
+    stack = Stack(settings)
+    for role in ("reader", "uploader", "admin"):
+        stack.tokens[role] = create_token(settings.catalog, role, f"test {role}")
+    return stack
+
+
+def _reachable(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+def postgres_database() -> tuple[str, callable]:
+    """A fresh database on the local PostgreSQL, and a function dropping it."""
+    from sqlalchemy import create_engine, text
+
+    name = f"flightmet_test_{uuid.uuid4().hex[:8]}"
+    last = None
+    for admin in PG_ADMIN_URLS:
+        engine = create_engine(admin, isolation_level="AUTOCOMMIT")
+        try:
+            with engine.connect() as c:
+                c.execute(text(f'CREATE DATABASE "{name}"'))
+        except Exception as exc:  # noqa: BLE001 - try the next role
+            last = exc
+            engine.dispose()
+            continue
+
+        def drop(engine=engine):
+            from service.catalog.db import dispose_all
+
+            dispose_all()
+            with engine.connect() as c:
+                c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+            engine.dispose()
+
+        return admin.rsplit("/", 1)[0] + f"/{name}", drop
+    raise RuntimeError(f"cannot create a database on 127.0.0.1:5432 ({last})")
+
+
+def require_services() -> None:
+    """Skip (only outside CI) when Redis or PostgreSQL is not running here."""
+    missing = [n for n, port in (("PostgreSQL", 5432), ("Redis", 6379))
+               if not _reachable("127.0.0.1", port)]
+    if missing and not os.environ.get("CI"):
+        pytest.skip(f"{' and '.join(missing)} not reachable on 127.0.0.1 (start them with "
+                    "deploy/services.sh); CI runs these tests")
+    if missing:
+        raise RuntimeError(f"CI: {', '.join(missing)} not reachable on 127.0.0.1")
+
+
+@pytest.fixture(scope="module", params=["embedded", "redis_postgres"])
+def stack(request, tmp_path_factory):
+    """A running stack, once on the embedded broker and once on Redis with PostgreSQL."""
+    tmp = tmp_path_factory.mktemp(request.param)
+    drop = None
+    if request.param == "redis_postgres":
+        require_services()
+        url, drop = postgres_database()
+        s = make_stack(tmp, catalog_url=url, broker_url=REDIS_URL)
+    else:
+        s = make_stack(tmp)
+    try:
+        s.start()
+        yield s
+    finally:
+        s.stop()
+        if drop:
+            drop()

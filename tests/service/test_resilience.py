@@ -1,0 +1,74 @@
+"""A worker SIGKILLed in the middle of a job: after a restart the job completes, once, with
+no partial or duplicate result."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from sqlalchemy import func, select
+
+from service.catalog.db import session_scope
+from service.catalog.models import Job, Result
+from tests.service.conftest import REDIS_URL, make_stack, postgres_database, require_services
+
+
+@pytest.fixture(params=["embedded", "redis_postgres"])
+def slow_stack(request, tmp_path_factory):
+    """A stack whose jobs pause 3 s inside the chain, so a kill lands mid-job."""
+    tmp = tmp_path_factory.mktemp(f"kill-{request.param}")
+    drop = None
+    extra = {}
+    if request.param == "redis_postgres":
+        require_services()
+        url, drop = postgres_database()
+        extra = {"catalog_url": url, "broker_url": REDIS_URL}
+    s = make_stack(tmp, job_pause_s=3.0, **extra)
+    try:
+        s.start()
+        yield s
+    finally:
+        s.stop()
+        if drop:
+            drop()
+
+
+def wait_running_in_chain(stack, job_id: str, timeout: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout
+    with stack.client("reader") as c:
+        while time.monotonic() < deadline:
+            job = c.get(f"/api/v1/jobs/{job_id}").json()
+            if job["state"] == "running" and job["stage"] not in ("starting", "ingest"):
+                return job
+            assert job["state"] in ("queued", "running"), job
+            time.sleep(0.05)
+    raise AssertionError(f"job {job_id} never reached the chain: {job}")
+
+
+def test_sigkilled_worker_job_completes_once_after_restart(slow_stack, sample):
+    stack = slow_stack
+    up = stack.upload(sample.dump, sample.aircraft).json()
+    wait_running_in_chain(stack, up["job_id"])
+    stack.kill("worker")
+    time.sleep(0.5)
+    with stack.client("reader") as c:
+        assert c.get(f"/api/v1/jobs/{up['job_id']}").json()["state"] == "running"
+    stack.start("worker")
+    job = stack.wait_job(up["job_id"], timeout=120)
+    assert job["state"] == "succeeded", job
+    assert job["attempts"] == 2
+    s = stack.settings
+    with session_scope(s.catalog) as db:
+        assert db.scalar(select(func.count()).select_from(Job)) == 1
+        results = list(db.scalars(select(Result)))
+    assert len(results) == len(job["flights"])
+    assert all(r.job_id == up["job_id"] and r.storage_key.endswith("-a2") for r in results)
+    for r in results:
+        flight_dir = s.data_dir / "store" / r.storage_key.rsplit("/", 1)[0]
+        assert [p.name for p in flight_dir.iterdir()] == [r.storage_key.rsplit("/", 1)[1]]
+        assert (s.data_dir / "store" / r.storage_key / "report.json").is_file()
+    assert not any((s.work_dir / "jobs").iterdir())
+    time.sleep(2.0)  # a late redelivery of the killed message must not run it again
+    with stack.client("reader") as c:
+        again = c.get(f"/api/v1/jobs/{up['job_id']}").json()
+    assert again["attempts"] == 2 and again["state"] == "succeeded"
