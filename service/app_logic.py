@@ -342,7 +342,8 @@ def flight_document(ctx: Context, flight_id: str, name: str) -> dict:
     if name not in res.documents:
         why = {"radiosonde": "no sounding matched this flight, or the chain does not yet "
                              "compare with radiosondes",
-               "diagnosis": "the chain does not yet run the closed-loop diagnosis"}
+               "diagnosis": "the diagnosis was not run for this result (settings.diagnose "
+                            "off when it was processed)"}
         raise NotFound(f"flight {flight_id} has no {name}.json in processing version "
                        f"{res.processing_version}: {why.get(name, 'not produced')}")
     return json.loads(ctx.storage.read_bytes(f"{res.storage_key}/{name}.json"))

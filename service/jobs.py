@@ -28,6 +28,7 @@ import pandas as pd
 from sqlalchemy import or_, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 
+from processing.diagnostics.run import diagnose_outputs
 from processing.errors import BadInput
 from processing.ingest.drive import open_input
 from processing.ingest.flights import DECODER_VERSION, Flight, IngestResult, ingest
@@ -358,6 +359,9 @@ def execute(ctx: Context, c: Claim) -> None:
         progress = _progress(ctx, c)
         outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
                           progress=progress, ingested=ingested)
+        if ctx.settings.diagnose:
+            set_progress(ctx, c, 0.9, "diagnosis")
+            diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
         set_progress(ctx, c, 0.99, "publishing")
         published = publish(ctx, c, job, outputs)
         switch(ctx, c, job, published)

@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     nightly_check_period_s: float = 900.0
     keep_previous_days: float = 7.0
 
+    diagnose: bool = Field(True, description="run the closed-loop diagnosis in every job")
+    diagnosis_alpha: float = Field(0.01, gt=0.0, lt=1.0,
+                                   description="false-alarm level of the diagnosis")
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 

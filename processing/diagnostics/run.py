@@ -137,6 +137,18 @@ def _clean(obj):
     return obj
 
 
+def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0.01) -> list:
+    """The loop on each flight that ``processing.pipeline.process`` wrote, into its folder
+    (``diagnosis.json``, ``report.html``, figures), as the worker job runs it."""
+    by_id = {f.flight_id: f for f in ingested.flights}
+    docs = []
+    for out in outputs:
+        flight = by_id.get(out.flight_id)
+        if flight is not None:
+            docs.append(diagnose_flight(flight, config, None, out.folder, alpha))
+    return docs
+
+
 def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
              alpha: float = 0.01) -> list[dict]:
     """Run the loop on every flight of an input (see module docstring)."""

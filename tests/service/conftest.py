@@ -29,7 +29,9 @@ REDIS_URL = "redis://127.0.0.1:6379/0"
 FAST = {"heartbeat_s": 0.5, "stale_after_s": 3.0, "reaper_period_s": 1.0,
         "requeue_queued_after_s": 5.0, "retry_backoff_s": 0.5, "nightly_check_period_s": 3600,
         "max_upload_bytes": 8 * 1024**2, "job_soft_time_limit_s": 120, "job_time_limit_s": 150,
-        "broker_visibility_timeout_s": 200, "log_level": "WARNING"}
+        "broker_visibility_timeout_s": 200, "log_level": "WARNING",
+        # The closed loop reruns the chain dozens of times: one e2e test turns it on.
+        "diagnose": False}
 
 
 def zip_folder(folder: Path, archive: Path) -> Path:
@@ -52,14 +54,10 @@ def busgen_dump(path: Path, seconds: float = 60.0, seed: int = 0) -> Path:
 
 
 def other_dump(tmp: Path) -> tuple[Path, Path | None]:
-    """A second dump with another flight: the simulator's seed 2 (busgen's log without it)."""
-    try:
-        from processing.simulation.run import simulate
+    """A second dump with another flight: the simulator's seed 2."""
+    from processing.simulation.run import simulate
 
-        simulate("short", 2, tmp / "sim2")
-    except Exception as exc:  # noqa: BLE001 - the simulator is being finished elsewhere
-        print(f"simulator unavailable ({exc}); using the busgen log")
-        return busgen_dump(tmp / "bus" / "04300200.BLF"), None
+    simulate("short", 2, tmp / "sim2")
     return zip_folder(tmp / "sim2" / "drive", tmp / "drive2.zip"), tmp / "sim2" / "aircraft.toml"
 
 
@@ -73,32 +71,17 @@ class Sample:
 
 @pytest.fixture(scope="session")
 def sample(tmp_path_factory) -> Sample:
-    """The 'short' simulated flight zipped as a drive (busgen's log if the simulator fails),
-    and the output of `flightmet process` on it."""
+    """The 'short' simulated flight zipped as a drive, and `flightmet process`'s output."""
     d = tmp_path_factory.mktemp("sample")
-    try:
-        from processing.simulation.run import simulate
+    from processing.simulation.run import simulate
 
-        simulate("short", 1, d / "sim")
-        dump = zip_folder(d / "sim" / "drive", d / "drive.zip")
-        aircraft = d / "sim" / "aircraft.toml"
-        sounding = next(iter(sorted((d / "sim" / "soundings").glob("*"))), None)
-    except Exception as exc:  # noqa: BLE001 - the simulator is being finished elsewhere
-        print(f"simulator unavailable ({exc}); using the busgen log")
-        dump, aircraft, sounding = busgen_dump(d / "04300200.BLF"), None, None
+    simulate("short", 1, d / "sim")
+    dump = zip_folder(d / "sim" / "drive", d / "drive.zip")
+    aircraft = d / "sim" / "aircraft.toml"
+    sounding = next(iter(sorted((d / "sim" / "soundings").glob("*"))), None)
     ref = d / "reference"
     cmd = [sys.executable, "-m", "service.cli", "process", str(dump), "--out", str(ref),
-           "--aircraft", str(aircraft)] if aircraft else None
-    if cmd is None:
-        from processing.config import EFFECT_NAMES
-
-        toml = d / "reference.toml"
-        toml.write_text('[positions]\ngps1 = [-4.0, -9.0, -0.6]\ngps2 = [-4.0, 9.0, -0.6]\n'
-                        'probe = [-2.6, 8.4, 0.4]\n[model]\n'
-                        + "".join(f"{e} = true\n" for e in EFFECT_NAMES))
-        aircraft = toml
-        cmd = [sys.executable, "-m", "service.cli", "process", str(dump), "--out", str(ref),
-               "--aircraft", str(toml)]
+           "--aircraft", str(aircraft)]
     subprocess.run(cmd, check=True, cwd=ROOT, timeout=300)
     return Sample(dump, aircraft, ref, sounding)
 

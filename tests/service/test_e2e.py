@@ -158,3 +158,35 @@ def test_sounding_is_read_matched_and_its_flights_reprocessed(processed, stack, 
             assert r.status_code == 200 and r.json()
         else:
             assert r.status_code == 404 and "radiosonde" in r.json()["error"]["message"]
+
+
+def test_job_runs_the_closed_loop_like_flightmet_diagnose(sample, tmp_path):
+    """With the diagnosis on (the service's default), the job's diagnosis document is the
+    one `flightmet diagnose` writes for the same dump: the same effects, statistics and
+    estimates (the loop is deterministic)."""
+    from processing.diagnostics.run import diagnose
+    from tests.service.conftest import make_stack
+
+    # The GPS lag left out of the configuration, so that the loop has a candidate to test.
+    aircraft = tmp_path / "aircraft.toml"
+    aircraft.write_text(sample.aircraft.read_text().replace("gps_lag = true", "gps_lag = false"))
+    stack = make_stack(tmp_path / "stack", diagnose=True)
+    try:
+        stack.start()
+        up = stack.upload(sample.dump, aircraft).json()
+        job = stack.wait_job(up["job_id"], timeout=600)
+        assert job["state"] == "succeeded", job
+        fid = job["flights"][0]
+        with stack.client("reader") as c:
+            r = c.get(f"/api/v1/flights/{fid}/diagnosis")
+        assert r.status_code == 200, r.text
+        got = r.json()
+    finally:
+        stack.stop()
+    want = diagnose(sample.dump, tmp_path / "cli", aircraft=aircraft)[0]
+    assert want["tested"], "the loop had no candidate"
+    assert got["flight_id"] == want["flight_id"]
+    assert [i["effect"] for i in got["iterations"]] == [i["effect"] for i in want["iterations"]]
+    assert [t["effect"] for t in got["tested"][0]] == [t["effect"] for t in want["tested"][0]]
+    for a, b in zip(got["tested"][0], want["tested"][0], strict=True):
+        assert a["statistic"] == pytest.approx(b["statistic"], rel=1e-9)
