@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--effects", default=",".join(CASES))
     ap.add_argument("--clean", type=int, default=6, help="clean flights for the false alarms")
     ap.add_argument("--json", help="also write the rows here")
+    ap.add_argument("--scenario", help="fly every case in this scenario instead")
     args = ap.parse_args()
     rows = []
     print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
@@ -120,6 +121,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for effect in args.effects.split(","):
         scenario, values, _ = CASES[effect]
+        scenario = args.scenario or scenario
         for k, value in enumerate(values):
             for seed in range(100 + 10 * k, 100 + 10 * k + args.seeds):
                 r = run_case(effect, value, seed, scenario)
