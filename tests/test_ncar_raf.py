@@ -9,8 +9,6 @@ NCAR's choices reproduced here (nimbus gust.c, Ranadu WindProcessor):
 * radome 4.42 m ahead of the IRS (Ranadu LR), GPS antenna 4.30 m behind (LG = -4.30).
 """
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,21 +17,16 @@ from processing import airdata as ad
 from processing import wind as wd
 from processing.adapters.ncar_raf import list_variables, read_ncar_raf
 from processing.frames import euler_to_dcm
+from tests.shared_data import data_file
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-RAF_FILE = DATA / "flights" / "ncar_raf_ideas4_rf04" / "RAFdata.nc"
+RAF_PARTS = ("flights", "ncar_raf_ideas4_rf04", "RAFdata.nc")
 BOOM_M = 4.42
 BOOMGPS_M = -4.30
 
 
 @pytest.fixture(scope="module")
 def raf():
-    if not RAF_FILE.is_file():
-        reason = f"NCAR RAF test file not found at {RAF_FILE} (shared data folder missing)"
-        if os.environ.get("CI"):
-            pytest.fail(reason)
-        pytest.skip(reason)
-    return read_ncar_raf(RAF_FILE)
+    return read_ncar_raf(data_file(*RAF_PARTS))
 
 
 def rms(x):
@@ -94,7 +87,7 @@ def compare_with_ncar(df, w_ned):
 
 
 def test_reader_columns_units_and_metadata(raf):
-    variables = list_variables(RAF_FILE)
+    variables = list_variables(data_file(*RAF_PARTS))
     assert (variables.loc[variables.name != "Time", "fill_value"] == -32767.0).all()
     assert len(raf) == 301 and not raf.isna().any().any()
     assert str(raf.index[0]) == "2013-10-01 20:10:00+00:00"

@@ -228,18 +228,12 @@ def test_simulated_sonde_descent_end_to_end():
     correction (25 %, as above; the 3 K inversion adds a warm excursion); after the
     correction |mean| < 0.05 K (moist vs dry c_p: 0.005 K; band limit at the inversion's
     corners) and the RMS about the mean below 0.1 K (the 1 Hz band at the inversion)."""
-    scenarios = pytest.importorskip("processing.simulation.scenarios")
-    sensors = pytest.importorskip("processing.simulation.sensors")
-    effects = pytest.importorskip("processing.simulation.effects")
+    from processing.simulation import effects, scenarios, sensors
+    from tests.shared_data import adp_table
+
     truth = scenarios.make_truth("sonde_descent", 1)
     streams = sensors.simulate_sensors(truth, effects.SensorConfig.from_effects({}, 1))
-    press, met = streams.messages["ADP_PRESS"], streams.messages["ADP_MET"]
-    adp = pd.DataFrame({
-        "gps_time_s": press["bus_time_s"] - sensors.FRAME_GAP_S, "q_pa": press["q"],
-        "p_alpha_pa": press["p_alpha"], "p_beta_pa": press["p_beta"],
-        "static_pa": met["static_pressure"], "thermistor_c": met["thermistor"],
-        "rh_pct": met["rh"], "status": press["status"].astype(np.uint8),
-    })
+    adp = adp_table(streams, sensors.FRAME_GAP_S)
     tab = truth.table
     nav = pd.DataFrame({"gps_time_s": tab["gps_time_s"], "alt_m": tab["height_m"],
                         "lat_deg": np.degrees(tab["lat_rad"]),

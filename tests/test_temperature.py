@@ -387,18 +387,12 @@ def test_simulated_calibration_flight_end_to_end():
     noise 0.01 degC): parameters recovered within 10 %, level-flight static temperature
     within 0.03 K RMS of the truth (noise 0.005 K after the inverse, the rest the moist
     versus dry c_p of the simulator's heating, about 0.01 K)."""
-    scenarios = pytest.importorskip("processing.simulation.scenarios")
-    sensors = pytest.importorskip("processing.simulation.sensors")
-    effects = pytest.importorskip("processing.simulation.effects")
+    from processing.simulation import effects, scenarios, sensors
+    from tests.shared_data import adp_table
+
     truth = scenarios.make_truth("calibration", 0)
     streams = sensors.simulate_sensors(truth, effects.SensorConfig.from_effects({}, 0))
-    press, met = streams.messages["ADP_PRESS"], streams.messages["ADP_MET"]
-    adp = pd.DataFrame({
-        "gps_time_s": press["bus_time_s"] - sensors.FRAME_GAP_S, "q_pa": press["q"],
-        "p_alpha_pa": press["p_alpha"], "p_beta_pa": press["p_beta"],
-        "static_pa": met["static_pressure"], "thermistor_c": met["thermistor"],
-        "rh_pct": met["rh"], "status": press["status"].astype(np.uint8),
-    })
+    adp = adp_table(streams, sensors.FRAME_GAP_S)
     nav = pd.DataFrame({"gps_time_s": truth.table["gps_time_s"],
                         "alt_m": truth.table["height_m"]})
     state = FlightState(Flight("sim", [], {"adp": adp}), reference_aircraft())

@@ -6,8 +6,6 @@ room for filter retuning; a divergent or wrongly-signed navigation is off by ten
 """
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +13,7 @@ import pytest
 from processing.adapters.umn_thor import read_thor
 from processing.diagnostics.flight_chain import FlightChain
 from processing.diagnostics.run import diagnose_flight
+from tests.shared_data import data_file
 from validation.thor import (
     THOR_FILE,
     airborne_end_s,
@@ -25,19 +24,12 @@ from validation.thor import (
     thor_config,
 )
 
-DATA_FILE = (Path(__file__).resolve().parents[2] / "shared" / "data" / "flights" /
-             "umn_thor_flight75" / THOR_FILE.name)
 G_MS2 = 9.806
 
 
 @pytest.fixture(scope="module")
 def flight():
-    if not DATA_FILE.is_file():
-        reason = f"Thor flight file not found at {DATA_FILE} (shared data folder missing)"
-        if os.environ.get("CI"):
-            pytest.fail(reason)
-        pytest.skip(reason)
-    return read_thor(DATA_FILE)
+    return read_thor(data_file("flights", "umn_thor_flight75", THOR_FILE.name))
 
 
 @pytest.fixture(scope="module")
