@@ -126,26 +126,46 @@ def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
     return score_test(cand.name, names, sens), sens
 
 
-def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: int = 3):
+def _rss(run: ChainRun, streams: list[str]) -> float:
+    """Sum of squared normalised residuals over a candidate's streams."""
+    return float(sum(np.nansum(run.streams[n].normalised[run.streams[n].valid()] ** 2)
+                     for n in streams if n in run.streams))
+
+
+def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: int = 4):
     """Gauss-Newton steps on the winner's continuous parameters until a step is < 0.1 sigma.
 
     The first estimate comes from sensitivities at zero; where the chain reacts
     non-linearly (filters re-weighting, gates) a few steps about the estimate finish it.
-    A model option the candidate switches on stays on while its parameters are refined.
+    A step that does not lower the residual power is halved (a line search), and the
+    estimate is kept inside the effect's plausible range. A model option the candidate
+    switches on stays on while its parameters are refined.
     """
     estimate = {k: res.parameters[k] for k in cand.parameters}
     if cand.parameters:
         trial = cand.nudge(config, estimate)
         run = chain.run(trial, changed=cand.name)
+        rss = _rss(run, cand.streams)
         for _ in range(steps):
             step, _ = probe(chain, trial, run, cand, at=estimate, switch=False)
             if step is None:
                 break
-            estimate = {k: estimate[k] + step.parameters[k] for k in estimate}
             res.uncertainty.update(step.uncertainty)
+            scale = 1.0
+            for _ in range(4):
+                new = {k: estimate[k] + scale * step.parameters[k] for k in estimate}
+                new = {k: float(np.clip(v, -cand.bounds.get(k, np.inf),
+                                        cand.bounds.get(k, np.inf))) for k, v in new.items()}
+                new_run = chain.run(cand.nudge(config, new), changed=cand.name)
+                new_rss = _rss(new_run, cand.streams)
+                if new_rss <= rss:
+                    break
+                scale *= 0.5
+            else:
+                break
+            estimate, run, rss = new, new_run, new_rss
             trial = cand.nudge(config, estimate)
-            run = chain.run(trial, changed=cand.name)
-            if all(abs(step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
+            if all(abs(scale * step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
                    for k in estimate):
                 break
     res.parameters.update(estimate)
@@ -206,7 +226,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     figures).
     """
     run = chain.run(config)
-    iterations, tested_log = [], []
+    iterations, tested_log, rejected = [], [], []
     for it in range(max_iterations):
         pending = [c for c in catalogue if not c.in_model(config)]
         if not pending:
@@ -230,11 +250,26 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "significant": [c.name for c, _, _ in significant]})
         if not significant:
             break
-        cand, res, sens = significant[0]
-        conf = [{"effect": c.name, **confounding(sens, s)} for c, _, s in significant[1:4]]
+        added = None
+        for k, (cand, res, sens) in enumerate(significant):
+            new_config, new_run, res = refine(chain, config, cand, res)
+            at_bound = any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
+                           for p, b in cand.bounds.items())
+            if not at_bound:
+                added = (k, cand, res, sens, new_config, new_run)
+                break
+            # Refined to the edge of its plausible range: the structure is not this effect.
+            rejected.append({"effect": cand.name, "parameters": dict(res.parameters),
+                             "p_value": res.p_value})
+            chain.run(config, changed=cand.name)
+        if added is None:
+            break
+        k, cand, res, sens, new_config, new_run = added
+        conf = [{"effect": c.name, **confounding(sens, s)}
+                for c, _, s in significant[k + 1:k + 4]]
         before = summarise(run)
         run_before = run
-        config, run, res = refine(chain, config, cand, res)
+        config, run = new_config, new_run
         iterations.append({
             "effect": cand.name,
             "signature": cand.signature,
@@ -257,6 +292,14 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         if on_iteration is not None:
             on_iteration(iterations[-1], run_before, run)
     left = unexplained(run)
+    for r in rejected:
+        stream = ", ".join(next(c.streams for c in catalogue if c.name == r["effect"]))
+        left.append({"stream": stream,
+                     "description": f"significant for {r['effect']} (p = {r['p_value']:.2g}) "
+                                    f"but its estimate runs to the edge of the plausible "
+                                    f"range {r['parameters']}",
+                     "where": "whole record",
+                     "note": "structure that no catalogued effect explains"})
     for row in (tested_log[-1] if tested_log else []):
         if row["p_value"] < alpha and not row["plausible"]:
             left.append({"stream": ", ".join(next(c.streams for c in catalogue
