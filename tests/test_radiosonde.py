@@ -8,7 +8,6 @@ Statistics are computed from the data and checked against what the lag model imp
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +29,8 @@ from processing.radiosonde import (
 )
 from processing.soundings import Sounding, read_sounding
 from processing.temperature import LagParameters, forward_response, temperature_stage
+from tests.shared_data import data_file
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "soundings"
 BOI_LIST = "wyoming/boi_2010120912_TEXTLIST.html"
 BOI_CSV = "wyoming/boi_2010120912_TEXTCSV.csv"
 DT = 0.05
@@ -39,14 +38,8 @@ PAPER = LagParameters(10.0, 0.0155, 0.369)
 
 
 def _data(name: str) -> Path:
-    """Path of a real data file; fail under CI, skip elsewhere, when the data are absent."""
-    path = DATA / name
-    if not path.exists():
-        msg = f"real sounding {path} not found (the shared data folder is missing)"
-        if os.environ.get("CI"):
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
+    """Path of a real sounding file (fails under CI, skips elsewhere, when absent)."""
+    return data_file("soundings", name)
 
 
 # --------------------------------------------------------------------------- profiles

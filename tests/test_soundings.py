@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import warnings
 from pathlib import Path
 
@@ -32,8 +31,7 @@ from processing.soundings.model import (
     relative_humidity_pct,
     saturation_vapour_pressure_hpa,
 )
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "soundings"
+from tests.shared_data import data_file as shared_data_file
 
 OUN_LIST = "wyoming/oun_1999050400_TEXTLIST.html"
 OUN_CSV = "wyoming/oun_1999050400_TEXTCSV.csv"
@@ -57,15 +55,8 @@ EPS = 1e-9  # float noise on top of a rounding tolerance
 
 
 def data_file(rel: str) -> Path:
-    """Path of a real data file; fail under CI, skip elsewhere, when the data are absent."""
-    path = DATA / rel
-    if not path.is_file():
-        msg = (f"real sounding data not found: {path} (expected ../shared/data/soundings "
-               "relative to the project root)")
-        if os.environ.get("CI"):
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
+    """Path of a real sounding file (fails under CI, skips elsewhere, when absent)."""
+    return shared_data_file("soundings", rel)
 
 
 def read_all(rel: str) -> list[Sounding]:

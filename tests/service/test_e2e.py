@@ -135,8 +135,7 @@ def test_health_and_metrics(stack, processed):
 
 
 def test_sounding_is_read_matched_and_its_flights_reprocessed(processed, stack, sample):
-    if sample.sounding is None:
-        pytest.skip("the simulator wrote no sounding (it is unavailable)")
+    assert sample.sounding is not None, "the simulator writes a sounding beside each flight"
     _, job = processed
     with stack.client("uploader") as c:
         r = c.post("/api/v1/soundings", files={"file": (sample.sounding.name,
