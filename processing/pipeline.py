@@ -55,29 +55,21 @@ def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
     A stage whose input is missing (no ADP stream, no navigation) records why in the report
     instead of failing the flight.
     """
+    from processing.flexure import flex_stage
+    from processing.navigation.stage import navigation_stage
     from processing.radiosonde import radiosonde_stage
     from processing.temperature import temperature_stage
+    from processing.turbulence import turbulence_stage
     from processing.wind_product import wind_stage
 
-    stages: list[tuple[str, Callable[[FlightState], None]]] = []
-    try:
-        from processing.navigation.stage import navigation_stage
-    except ImportError:
-        navigation_stage = None
-    try:
-        from processing.flexure import flex_stage
-        from processing.turbulence import turbulence_stage
-    except ImportError:
-        flex_stage = turbulence_stage = None
-    if navigation_stage is not None:
-        stages.append(("navigation", navigation_stage))
-    if flex_stage is not None:
-        stages.append(("flexure", requires(flex_stage, "navigation", "adp_accel")))
-    stages.append(("temperature", requires(temperature_stage, None, "adp")))
-    stages.append(("wind", requires(wind_stage, "navigation", "adp")))
-    if turbulence_stage is not None:
-        stages.append(("turbulence", requires(turbulence_stage, "wind", None)))
-    stages.append(("radiosonde", requires(radiosonde_stage, "temperature", None)))
+    stages: list[tuple[str, Callable[[FlightState], None]]] = [
+        ("navigation", requires(navigation_stage, None, "imu")),
+        ("flexure", requires(flex_stage, "navigation", "adp_accel")),
+        ("temperature", requires(temperature_stage, None, "adp")),
+        ("wind", requires(wind_stage, "navigation", "adp")),
+        ("turbulence", requires(turbulence_stage, "wind", None)),
+        ("radiosonde", requires(radiosonde_stage, "temperature", None)),
+    ]
     return stages
 
 

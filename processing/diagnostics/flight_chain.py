@@ -107,18 +107,14 @@ class FlightChain:
 
 
 def default_stage_functions() -> dict:
+    """The chain's stages by name, as :mod:`processing.pipeline` runs them."""
+    from processing.flexure import flex_stage
     from processing.navigation.stage import navigation_stage
     from processing.temperature import temperature_stage
     from processing.wind_product import wind_stage
 
-    stages = {"navigation": navigation_stage, "temperature": temperature_stage,
-              "wind": wind_stage}
-    try:
-        from processing.flexure import flex_stage
-    except ImportError:
-        return stages
-    stages["flexure"] = flex_stage
-    return stages
+    return {"navigation": navigation_stage, "flexure": flex_stage,
+            "temperature": temperature_stage, "wind": wind_stage}
 
 
 def estimates(state: FlightState) -> dict:
