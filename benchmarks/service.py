@@ -38,14 +38,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def make_dumps(n: int, folder: Path) -> list[tuple[Path, Path]]:
-    """N zipped drives of the 'short' scenario with seeds 1..N, and their aircraft.toml."""
+def make_dumps(n: int, folder: Path, scenario: str = "short") -> list[tuple[Path, Path]]:
+    """N zipped drives of a scenario with seeds 1..N, and their aircraft.toml."""
     from processing.simulation.run import simulate
 
     out = []
     for seed in range(1, n + 1):
         sim = folder / f"sim{seed}"
-        simulate("short", seed, sim)
+        simulate(scenario, seed, sim)
         archive = folder / f"drive{seed}.zip"
         with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
             for p in sorted((sim / "drive").rglob("*")):
@@ -163,13 +163,16 @@ def query_latency(client: httpx.Client, n: int = 40) -> dict:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--flights", type=int, default=6)
+    p.add_argument("--scenario", default="short",
+                   help="simulated scenario of every flight (calibration: 25 min each)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="flightmet-bench-") as tmp:
         tmp = Path(tmp)
-        dumps = make_dumps(args.flights, tmp / "dumps")
+        dumps = make_dumps(args.flights, tmp / "dumps", args.scenario)
         one = run_once(1, dumps, tmp)
         two = run_once(2, dumps, tmp)
     summary = {
+        "scenario": args.scenario,
         "one_worker": one, "two_workers": two,
         "scaling_2_over_1_upload": round(two["upload_flights_per_hour"]
                                          / one["upload_flights_per_hour"], 2),
