@@ -148,7 +148,7 @@ def compute_wind(state) -> pd.DataFrame:
     if not have_temp:
         qc |= np.uint32(1 << 7)
     return pd.DataFrame({
-        "gps_time_s": adp["gps_time_s"].to_numpy(),
+        "gps_time_s": t,  # the air data's sampling instant, after any known ADP delay
         "u_ms": uvw[:, 0], "v_ms": uvw[:, 1], "w_ms": uvw[:, 2],
         "tas_ms": tas, "alpha_deg": alpha, "beta_deg": beta,
         "alt_m": n.get("alt_m", np.full(t.size, np.nan)),

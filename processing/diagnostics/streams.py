@@ -109,12 +109,14 @@ def wind_residual(wind: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     t = w["gps_time_s"].to_numpy()
     if t.size < 200:
         return np.zeros(0), np.zeros((0, 3))
-    block = np.floor((t - t[0]) / WIND_BLOCK_S).astype(np.int64)
+    # Blocks on the absolute GPS-second grid, labelled by their middle: a probe that shifts
+    # the air data's times keeps the same blocks, so its residuals compare sample by sample.
+    block = np.floor(t / WIND_BLOCK_S).astype(np.int64)
     uniq, start, counts = np.unique(block, return_index=True, return_counts=True)
     full = counts >= 0.8 * np.median(counts)
     vals = w[["u_ms", "v_ms", "w_ms"]].to_numpy()
     means = np.add.reduceat(vals, start, axis=0) / counts[:, None]
-    tb = np.add.reduceat(t, start) / counts
+    tb = (uniq + 0.5) * WIND_BLOCK_S
     tb, means = tb[full], means[full]
     if tb.size < 20:
         return np.zeros(0), np.zeros((0, 3))

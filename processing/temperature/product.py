@@ -209,6 +209,10 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
     absent). See the module docstring for the steps and the flags.
     """
     options = options or TemperatureOptions()
+    known = config.known("adp_time_offset")
+    if known and "ms" in known:
+        # The air data's sampling instants: the stamps less the known ADP delay.
+        adp = adp.assign(gps_time_s=adp["gps_time_s"] - float(known["ms"]) / 1000.0)
     adp = adp.sort_values("gps_time_s", kind="mergesort")
     adp = adp.drop_duplicates("gps_time_s", keep="first").reset_index(drop=True)
     t = adp["gps_time_s"].to_numpy(dtype=float)
