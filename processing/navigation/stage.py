@@ -86,13 +86,17 @@ def run_navigation(state, options: Filter1Options | None = None,
             notes["filter2"] = "ran on pass 1's attitude"
             notes["filter2_report"] = f2.report
             notes["pass1_innovation_rms_ms"] = pass1.report.get("innovation_rms_ms")
+            # Pass 1's stores (transition matrices, covariances) are not needed again: free
+            # them before pass 2 builds its own, which halves the stage's peak memory.
+            del pass1, f2
     elif fixes is not None:
         notes["filter2"] = "attitude_fix product given; used as is"
     else:
         notes["filter2"] = "not requested"
     if final is None:
         final = run_filter1(inputs, cfg, fixes, opts)
-    return final, smooth(final), notes
+    smoothed = smooth(final)
+    return final, smoothed, notes
 
 
 def navigation_stage(state) -> None:
