@@ -119,7 +119,7 @@ def main() -> None:
     print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
           "wind h rms before -> after | wind w rms | temperature rms | s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for effect in args.effects.split(","):
+    for effect in [e for e in args.effects.split(",") if e and e != "none"]:
         scenario, values, _ = CASES[effect]
         scenario = args.scenario or scenario
         for k, value in enumerate(values):
