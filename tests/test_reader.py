@@ -138,3 +138,28 @@ def test_txt_table_with_a_cut_last_row(tmp_path):
     out, notes = read_txt(p)
     assert len(out) == 9 and notes["rows_dropped_incomplete"] == 1
     assert out["lat_deg"].tolist() == list(np.arange(9) + 1.0)
+
+
+def test_frames_of_a_cycle_stamped_in_the_other_order_still_pair(tmp_path):
+    """A logger that stamps IMU_ACCEL a little before IMU_RATE loses no cycle."""
+    log = make_log(10.0)
+    t = log.logger_time_s.copy()
+    acc = log.ids == 0x101
+    t[acc] -= 0.0008  # 0.8 ms before its IMU_RATE
+    order = np.argsort(t, kind="stable")
+    write_blf(tmp_path / "04300200.BLF", t[order], log.ids[order], log.payload[order])
+    result = ingest(tmp_path)
+    assert len(result.flights[0].streams["imu"]) == int((log.ids == 0x100).sum())
+    assert "unpaired" not in result.report["files"][0]["dropped"]
+
+
+def test_extended_identifier_frames_are_not_bus_messages(tmp_path):
+    from processing.bus.blf import CAN_MSG_EXT
+
+    log = make_log(10.0)
+    ids = log.ids.astype(np.uint32).copy()
+    ids[:50] |= np.uint32(CAN_MSG_EXT)
+    write_blf(tmp_path / "04300200.BLF", log.logger_time_s, ids, log.payload)
+    result = ingest(tmp_path)
+    notes = result.report["files"][0]["reader_notes"]
+    assert notes["extended_id_frames_dropped"] == 50

@@ -78,7 +78,12 @@ def read_can_log(f: DriveFile) -> tuple[CanFrames, dict]:
     """Frames of a raw log: BLF natively, other python-can formats through python-can."""
     if f.fmt == "blf":
         b = read_blf(f.path)
-        return CanFrames(b.timestamp_s, b.arbitration_id, b.dlc, b.payload), b.notes
+        std = ~b.is_extended
+        if not std.all():
+            # The bus is CAN 2.0A: a 29-bit frame is not one of its messages, whatever its id.
+            b.notes["extended_id_frames_dropped"] = int((~std).sum())
+        return CanFrames(b.timestamp_s[std], b.arbitration_id[std], b.dlc[std],
+                         b.payload[std]), b.notes
     if f.fmt == "mf4":
         raise InputError(f"{f.relative}: MF4 logs need the optional asammdf package")
     try:
@@ -86,7 +91,9 @@ def read_can_log(f: DriveFile) -> tuple[CanFrames, dict]:
     except (ValueError, OSError, UnicodeDecodeError, IndexError) as exc:
         raise InputError(f"{f.relative}: not a readable {f.fmt.upper()} CAN log ({exc})") \
             from exc
-    msgs = [m for m in msgs if not m.is_error_frame and not m.is_remote_frame]
+    skipped = sum(1 for m in msgs if m.is_error_frame or m.is_remote_frame or m.is_extended_id)
+    msgs = [m for m in msgs
+            if not m.is_error_frame and not m.is_remote_frame and not m.is_extended_id]
     n = len(msgs)
     payload = np.zeros((n, 8), np.uint8)
     for i, m in enumerate(msgs):
@@ -98,7 +105,7 @@ def read_can_log(f: DriveFile) -> tuple[CanFrames, dict]:
         np.array([len(m.data) for m in msgs], dtype=np.uint8),
         payload,
     )
-    return frames, {"reader": "python-can"}
+    return frames, {"reader": "python-can", "error_remote_or_extended_frames": skipped}
 
 
 def decode_file(f: DriveFile, bus: BusSpec, min_latency_s: float) -> FileResult:

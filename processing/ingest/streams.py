@@ -140,18 +140,29 @@ def _seq_gaps(t: np.ndarray, period_s: float) -> int:
 
 def _pair_by_seq(first: pd.DataFrame, second: pd.DataFrame, seq_a: str, seq_b: str,
                  max_dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Row indices of (first, second) frames of one cycle: same seq, second just after."""
+    """Row indices of (first, second) frames of one cycle: same seq, nearest in time.
+
+    The spec sends the pair back to back, first then second; a logger that stamps them in
+    the other order (or with a little jitter) is paired all the same: of the second-kind
+    frames just before and just after, the nearest with the same seq within ``max_dt_s``.
+    """
     ta = first["logger_time_s"].to_numpy()
     tb = second["logger_time_s"].to_numpy()
-    j = np.searchsorted(tb, ta - 1e-4)
-    ok = j < tb.size
-    jj = np.minimum(j, max(tb.size - 1, 0))
-    if tb.size == 0:
+    if tb.size == 0 or ta.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    ok &= (tb[jj] - ta) <= max_dt_s
-    ok &= first[seq_a].to_numpy() == second[seq_b].to_numpy()[jj]
-    ia = np.flatnonzero(ok)
-    ib = jj[ok]
+    sa = first[seq_a].to_numpy()
+    sb = second[seq_b].to_numpy()
+    j = np.searchsorted(tb, ta)
+    best = np.full(ta.size, -1, np.int64)
+    best_dt = np.full(ta.size, np.inf)
+    for cand in (j - 1, j):
+        c = np.clip(cand, 0, tb.size - 1)
+        dt = np.abs(tb[c] - ta)
+        ok = (cand >= 0) & (cand < tb.size) & (sb[c] == sa) & (dt <= max_dt_s) & (dt < best_dt)
+        best = np.where(ok, c, best)
+        best_dt = np.where(ok, dt, best_dt)
+    ia = np.flatnonzero(best >= 0)
+    ib = best[ia]
     # A second frame claimed twice keeps its first claimant only.
     _, first_claim = np.unique(ib, return_index=True)
     return ia[first_claim], ib[first_claim]
