@@ -168,15 +168,21 @@ def _pair_by_seq(first: pd.DataFrame, second: pd.DataFrame, seq_a: str, seq_b: s
     return ia[first_claim], ib[first_claim]
 
 
+def _joined(msgs: dict, first: str, second: str, max_dt_s: float,
+            counters: StreamCounters) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The two messages of each cycle, row for row; the frames left alone are counted."""
+    a, b = msgs[first], msgs[second]
+    ia, ib = _pair_by_seq(a, b, "seq", "seq", max_dt_s)
+    counters.drop("unpaired", len(a) - ia.size, first)
+    counters.drop("unpaired", len(b) - ib.size, second)
+    return a.iloc[ia].reset_index(drop=True), b.iloc[ib].reset_index(drop=True)
+
+
 def imu_stream(msgs: dict, counters: StreamCounters) -> pd.DataFrame | None:
     """imu: p_dps q_dps r_dps ax_ms2 ay_ms2 az_ms2 seq status (40 Hz)."""
     if "IMU_RATE" not in msgs or "IMU_ACCEL" not in msgs:
         return None
-    rate, acc = msgs["IMU_RATE"], msgs["IMU_ACCEL"]
-    ia, ib = _pair_by_seq(rate, acc, "seq", "seq", 0.012)
-    counters.drop("unpaired", len(rate) - ia.size, "IMU_RATE")
-    counters.drop("unpaired", len(acc) - ib.size, "IMU_ACCEL")
-    r, a = rate.iloc[ia].reset_index(drop=True), acc.iloc[ib].reset_index(drop=True)
+    r, a = _joined(msgs, "IMU_RATE", "IMU_ACCEL", 0.012, counters)
     out = pd.DataFrame({
         "logger_time_s": r["logger_time_s"],
         "p_dps": r["P"], "q_dps": r["Q"], "r_dps": r["R"],
@@ -192,11 +198,7 @@ def adp_streams(msgs: dict, counters: StreamCounters) -> tuple:
     """adp (20 Hz pressures + met joined by seq) and adp_accel (40 Hz)."""
     adp = None
     if "ADP_PRESS" in msgs and "ADP_MET" in msgs:
-        press, met = msgs["ADP_PRESS"], msgs["ADP_MET"]
-        ia, ib = _pair_by_seq(press, met, "seq", "seq", 0.02)
-        counters.drop("unpaired", len(press) - ia.size, "ADP_PRESS")
-        counters.drop("unpaired", len(met) - ib.size, "ADP_MET")
-        p, m = press.iloc[ia].reset_index(drop=True), met.iloc[ib].reset_index(drop=True)
+        p, m = _joined(msgs, "ADP_PRESS", "ADP_MET", 0.02, counters)
         adp = pd.DataFrame({
             "logger_time_s": p["logger_time_s"],
             "q_pa": p["q"], "p_alpha_pa": p["p_alpha"], "p_beta_pa": p["p_beta"],
