@@ -4,6 +4,7 @@ and stacks of uvicorn + Celery worker + beat on the embedded broker or on Redis/
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -206,17 +207,15 @@ def require_services() -> None:
         raise RuntimeError(f"CI: {', '.join(missing)} not reachable on 127.0.0.1")
 
 
-@pytest.fixture(scope="module", params=["embedded", "redis_postgres"])
-def stack(request, tmp_path_factory):
-    """A running stack, once on the embedded broker and once on Redis with PostgreSQL."""
-    tmp = tmp_path_factory.mktemp(request.param)
+@contextlib.contextmanager
+def running_stack(kind: str, tmp: Path, **overrides):
+    """A started stack on the embedded broker or on Redis with PostgreSQL; stopped after."""
     drop = None
-    if request.param == "redis_postgres":
+    if kind == "redis_postgres":
         require_services()
         url, drop = postgres_database()
-        s = make_stack(tmp, catalog_url=url, broker_url=REDIS_URL)
-    else:
-        s = make_stack(tmp)
+        overrides = {"catalog_url": url, "broker_url": REDIS_URL, **overrides}
+    s = make_stack(tmp, **overrides)
     try:
         s.start()
         yield s
@@ -224,3 +223,10 @@ def stack(request, tmp_path_factory):
         s.stop()
         if drop:
             drop()
+
+
+@pytest.fixture(scope="module", params=["embedded", "redis_postgres"])
+def stack(request, tmp_path_factory):
+    """A running stack, once on the embedded broker and once on Redis with PostgreSQL."""
+    with running_stack(request.param, tmp_path_factory.mktemp(request.param)) as s:
+        yield s

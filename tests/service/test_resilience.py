@@ -10,27 +10,15 @@ from sqlalchemy import func, select
 
 from service.catalog.db import session_scope
 from service.catalog.models import Job, Result
-from tests.service.conftest import REDIS_URL, make_stack, postgres_database, require_services
+from tests.service.conftest import running_stack
 
 
 @pytest.fixture(params=["embedded", "redis_postgres"])
 def slow_stack(request, tmp_path_factory):
     """A stack whose jobs pause 3 s inside the chain, so a kill lands mid-job."""
-    tmp = tmp_path_factory.mktemp(f"kill-{request.param}")
-    drop = None
-    extra = {}
-    if request.param == "redis_postgres":
-        require_services()
-        url, drop = postgres_database()
-        extra = {"catalog_url": url, "broker_url": REDIS_URL}
-    s = make_stack(tmp, job_pause_s=3.0, **extra)
-    try:
-        s.start()
+    with running_stack(request.param, tmp_path_factory.mktemp(f"kill-{request.param}"),
+                       job_pause_s=3.0) as s:
         yield s
-    finally:
-        s.stop()
-        if drop:
-            drop()
 
 
 def wait_running_in_chain(stack, job_id: str, timeout: float = 60.0) -> dict:
