@@ -56,6 +56,36 @@ def true_parameter(effect: str, value: float, truth_dir: Path):
     return value
 
 
+def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
+    """True values of an effect the model carries as filter states, in the report's units.
+
+    Accelerometer biases in mg, gyro biases in deg/h at the end of the flight (they drift),
+    cross-axis angles in mrad in the order dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3.
+    """
+    par = pd.read_parquet(truth_dir / "parameters.parquet").set_index("name")["value"]
+    if effect == "accel_bias":
+        return np.array([par[f"accel_bias_{a}"] for a in "xyz"]) / 9.80665e-3
+    if effect == "gyro_bias":
+        err = pd.read_parquet(truth_dir / "imu_errors.parquet")
+        return np.degrees(np.array([err[f"gyro_bias_{a}_rads"].iloc[-1] for a in "xyz"])) * 3600
+    if effect in ("accel_cross_axis", "gyro_cross_axis"):
+        m = {(i, j): par[f"{effect}_{i}{j}"] for i in range(3) for j in range(3)}
+        return 1e3 * np.array([m[0, 1], -m[0, 2], -m[1, 0], m[1, 2], m[2, 0], -m[2, 1]])
+    return None
+
+
+def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
+    """RMS over components of the model's own estimate minus the truth, and the truth RMS."""
+    if iteration is None or iteration.get("effect") != effect:
+        return None, None
+    truth = _truth_vector(effect, truth_dir)
+    est = iteration.get("in_model_estimate")
+    if truth is None or est is None:
+        return None, None
+    err = np.asarray(est, float) - truth
+    return float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(truth**2)))
+
+
 def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="flightmet-loop-") as tmp:
         tmp = Path(tmp)
@@ -64,9 +94,10 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
         fid = s["flights"][0]["flight_id"]
         doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
         truth = true_parameter(effect, value, tmp / "truth" / fid)
+        its = doc["iterations"]
+        first = its[0] if its else None
+        state_err, state_truth = state_estimate_error(effect, first, tmp / "truth" / fid)
         dt = time.perf_counter() - t0
-    its = doc["iterations"]
-    first = its[0] if its else None
     key = CASES[effect][2]
     est = first["parameters"].get(key) if first and key else None
     before = its[0]["before"].get("true_error", {}) if its else {}
@@ -75,14 +106,15 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
             "found": [it["effect"] for it in its],
             "first_ok": bool(first and first["effect"] == effect),
             "estimate": est, "truth": truth if key else None,
+            "state_error_rms": state_err, "state_truth_rms": state_truth,
             "before": before, "after": after, "seconds": dt}
 
 
 def clean_alarms(seeds: list[int]) -> tuple[int, int]:
     """Iterations added on flights whose left-out effects are absent from the data.
 
-    Left out: the flow-angle offsets and the probe lever-arm error (at zero: the nominal
-    values declared are right), and a GPS lag and ADP time offset that are zero in the data.
+    Left out: the flow-angle offsets, the probe lever-arm error and the ADP time offset (at
+    zero: the nominal values declared are right); the GPS lag is zero in the data.
     """
     off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
            "probe_lever_arm": 0.0, "gps_lag": 0.0}
@@ -91,7 +123,7 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
             simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
-                                               "probe_lever_arm"])
+                                               "probe_lever_arm", "adp_time_offset"])
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
             tested = sorted(doc["tested"][0] if doc["tested"] else [],
@@ -100,6 +132,15 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
             print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
                   f"smallest p: {smallest}", flush=True)
     return alarms, len(seeds)
+
+
+def parameter_error(row: dict) -> str:
+    """Estimate minus truth; for filter-state effects the RMS over components (of truth)."""
+    if row["estimate"] is not None and row["truth"] is not None:
+        return f"{row['estimate'] - row['truth']:+.3f}"
+    if row.get("state_error_rms") is not None:
+        return f"rms {row['state_error_rms']:.2f} (of {row['state_truth_rms']:.2f})"
+    return "-"
 
 
 def _fmt(x, nd=3):
@@ -117,8 +158,8 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
-          "wind h rms before -> after | wind w rms | temperature rms | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "parameter error | wind h rms before -> after | wind w rms | temperature rms | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for effect in [e for e in args.effects.split(",") if e and e != "none"]:
         scenario, values, _ = CASES[effect]
         scenario = args.scenario or scenario
@@ -129,7 +170,7 @@ def main() -> None:
                 b, a = r["before"], r["after"]
                 print(f"| {effect} | {value:g} | {seed} | {', '.join(r['found']) or 'none'} | "
                       f"{'yes' if r['first_ok'] else 'NO'} | {_fmt(r['estimate'])} | "
-                      f"{_fmt(r['truth'])} | {_fmt(b.get(ERRORS[0]))} -> "
+                      f"{_fmt(r['truth'])} | {parameter_error(r)} | {_fmt(b.get(ERRORS[0]))} -> "
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
                       f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
                       f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)

@@ -11,7 +11,7 @@ the estimated value itself). The simulator's model of each effect is in
 | --- | --- | --- |
 | gps_lag | velocity innovation ~ acceleration (Eq. 28) | filter-1 state |
 | antenna_lever_arm | innovation ~ w x r_antenna in turns (Eqs. 29-33) | lever arms, x fixed |
-| probe_lever_arm | wind ~ w x r_probe | probe position corrected |
+| probe_lever_arm | probe accel. ~ dw/dt x r beyond the IMU's; wind ~ w x r | probe position |
 | accel_bias | innovation ~ C_nb eta, tilt in turns (Eqs. 25, 27) | filter-1 states |
 | accel_cross_axis | innovation ~ C_nb mu f (Eq. 26) | filter-1 states |
 | gyro_bias | heading/attitude drift between manoeuvres | filter-1 states |
@@ -21,7 +21,7 @@ the estimated value itself). The simulator's model of each effect is in
 | wing_flex | probe acceleration beyond the rigid wing (Eqs. 43-58) | flexure filter |
 | probe_alpha_offset | vertical wind ~ TAS | calibration offset |
 | probe_beta_offset | lateral wind ~ TAS, sign with heading | calibration offset |
-| adp_time_offset | wind ~ d(attitude)/dt x TAS | known offset |
+| adp_time_offset | probe accel. ~ df/dt against the IMU's; wind ~ d(att.)/dt | known offset |
 | housing_lag | temperature ~ dT/dt on calibration legs (Eqs. 59-69) | lag correction, fitted |
 | recovery_factor | static temperature ~ V^2 at constant altitude | recovery value |
 | logger_drift | clock-envelope curvature | reported from ingest |
@@ -122,7 +122,7 @@ def catalogue() -> list[Candidate]:
                   lambda cfg, est: _switch("gps_lag")(cfg), _in_model("gps_lag"),
                   model_estimate=lambda e: {"ms": e["mean"]} if isinstance(e, dict) else
                   {"ms": e}, bounds={"ms": 300.0}),
-        Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams,
+        Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams + ["attitude_fix"],
                   "velocity innovation ~ w x r_antenna in turns",
                   lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),
                   _in_model("antenna_lever_arm"), prepare=lambda cfg: _antenna(cfg, {}),
@@ -158,8 +158,11 @@ def catalogue() -> list[Candidate]:
                   "probe acceleration near the 4 Hz bending mode, beyond the rigid wing",
                   None, lambda cfg, est: _switch("wing_flex")(cfg), _in_model("wing_flex"),
                   prepare=_switch("wing_flex")),
-        Candidate("probe_lever_arm", ["dx_m"], [0.2], ["wind"], "wind ~ w x r_probe",
-                  _probe_dx, _probe_dx, _in_model("probe_lever_arm"), bounds={"dx_m": 1.0}),
+        Candidate("probe_lever_arm", ["dx_m"], [0.2], ["probe_rigid", "wind"],
+                  "probe accel. ~ dw/dt x r_probe beyond the IMU's; wind ~ w x r_probe",
+                  _probe_dx, _probe_dx, _in_model("probe_lever_arm"), bounds={"dx_m": 1.0},
+                  # w x 0.1 m < 0.01 m/s of wind even in 45 deg turns (0.09 rad/s)
+                  negligible={"dx_m": 0.1}),
         Candidate("probe_alpha_offset", ["deg"], [0.1], ["wind"], "vertical wind ~ TAS",
                   _probe_offset("a0_deg", "probe_alpha_offset"),
                   _probe_offset("a0_deg", "probe_alpha_offset"),
@@ -169,11 +172,14 @@ def catalogue() -> list[Candidate]:
                   _probe_offset("b0_deg", "probe_beta_offset"),
                   _probe_offset("b0_deg", "probe_beta_offset"),
                   _in_model("probe_beta_offset"), bounds={"deg": 3.0}),
-        Candidate("adp_time_offset", ["ms"], [5.0], ["wind"],
+        Candidate("adp_time_offset", ["ms"], [5.0], ["probe_rigid", "wind"],
+                  "probe accel. ~ d(specific force)/dt against the IMU's; "
                   "wind ~ rate of attitude change x TAS",
                   _set_model("adp_time_offset", lambda v: {"ms": v["ms"]}),
                   _set_model("adp_time_offset", lambda v: {"ms": v["ms"]}),
-                  _in_model("adp_time_offset"), bounds={"ms": 200.0}),
+                  _in_model("adp_time_offset"), bounds={"ms": 200.0},
+                  # TAS x 2 ms x a flow-angle rate of 1 deg/s: 3 mm/s of wind
+                  negligible={"ms": 2.0}),
         Candidate("housing_lag", [], [], ["temperature", "temperature_level"],
                   "temperature ~ dT/dt on calibration legs",
                   None, lambda cfg, est: _housing(cfg), _in_model("housing_lag"),
@@ -191,6 +197,6 @@ STAGES_AFTER = {
     "cycle_slips": NAV, "logger_drift": NAV,
     "wing_flex": FLEX,
     "probe_lever_arm": WIND, "probe_alpha_offset": WIND, "probe_beta_offset": WIND,
-    "adp_time_offset": WIND,
+    "adp_time_offset": FLEX,
     "housing_lag": TEMP, "recovery_factor": TEMP,
 }

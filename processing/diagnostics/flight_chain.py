@@ -44,7 +44,9 @@ def _key(cfg, part: str) -> str:
            "gps2": cfg.gps2_m}
     if part == NAV:
         return json.dumps(_jsonable(nav), default=str)
-    flex = {**nav, "probe": cfg.probe_m, "roll": cfg.probe.accel_roll_deg}
+    # The probe accelerometers share the air data's clock: their delay moves them too.
+    flex = {**nav, "probe": cfg.probe_m, "roll": cfg.probe.accel_roll_deg,
+            "adp": model.get("adp_time_offset")}
     if part == FLEX:
         return json.dumps(_jsonable(flex), default=str)
     temp = {**nav, "t": _jsonable(vars(cfg.temperature)),
@@ -127,6 +129,9 @@ def estimates(state: FlightState) -> dict:
     for k in ("accel_bias_mg", "gyro_bias_deg_h"):
         if k in nav:
             out[k.split("_")[0] + "_bias"] = nav.get("smoothed_" + k, nav[k])
+    for k in ("accel_cross_axis", "gyro_cross_axis"):
+        if k + "_mrad" in nav:
+            out[k] = nav.get(f"smoothed_{k}_mrad", nav[k + "_mrad"])
     if temp.get("estimate"):
         out["housing_lag"] = temp["estimate"]
     return out

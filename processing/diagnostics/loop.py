@@ -12,8 +12,9 @@ Per iteration:
    parameter nudged, giving its sensitivity through the whole chain;
 2. each is scored (:mod:`processing.diagnostics.score`); a candidate is significant when its
    LM p-value is below ``alpha / (number of candidates)`` (Bonferroni: the chance of any false
-   alarm in an iteration stays under ``alpha``) and it explains at least ``min_explained`` of
-   the residual power;
+   alarm in an iteration stays under ``alpha``), it explains at least ``min_explained`` of
+   the residual power, and, where the effect has a negligible size, its estimate exceeds
+   that size at the same level;
 3. the significant candidate that explains most is added with its estimate, the chain is
    rerun, and the before/after figures are recorded;
 4. the loop stops when no candidate is significant, and lists the streams whose tests still
@@ -27,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from scipy import stats
 
 from processing.diagnostics.residual_tests import ResidualStream, stream_tests
 from processing.diagnostics.score import ScoreResult, confounding, score_test, sensitivity
@@ -72,9 +74,25 @@ class Candidate:
     #: largest physically plausible |value| per parameter: an estimate beyond it means the
     #: residual's structure is not this effect, however well it correlates
     bounds: dict = field(default_factory=dict)
+    #: size per parameter below which the effect changes the products by less than their
+    #: noise: the loop asks whether the effect exceeds it, not merely whether it is non-zero
+    #: (a stream precise enough makes any tiny imperfection significant)
+    negligible: dict = field(default_factory=dict)
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
+
+    def margin_p_value(self, res: ScoreResult) -> float:
+        """One-sided p-value that some parameter exceeds its negligible size (1 if none
+        is set: then only the LM test decides)."""
+        if not self.negligible:
+            return 0.0
+        ps = []
+        for k, size in self.negligible.items():
+            est, sd = res.parameters.get(k, np.nan), res.uncertainty.get(k, np.nan)
+            if np.isfinite(est) and np.isfinite(sd) and sd > 0:
+                ps.append(float(stats.norm.sf((abs(est) - size) / sd)))
+        return min(ps) if ps else 1.0
 
     def names(self) -> list[str]:
         return (["on"] if self.prepare else []) + list(self.parameters)
@@ -218,7 +236,7 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
 
 
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
-                min_explained: float = 0.005, max_iterations: int = 6,
+                min_explained: float = 0.001, max_iterations: int = 6,
                 on_iteration=None) -> dict:
     """Run the loop (see module docstring); returns the diagnosis document.
 
@@ -240,11 +258,13 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         ranked = sorted(results, key=lambda r: -r[1].explained_rss)
         tested_log.append([{"effect": c.name, "statistic": r.statistic, "p_value": r.p_value,
                             "explained_fraction": r.explained_fraction,
-                            "parameters": r.parameters, "plausible": c.plausible(r.parameters)}
+                            "parameters": r.parameters, "uncertainty": r.uncertainty,
+                            "plausible": c.plausible(r.parameters),
+                            "beyond_negligible_p": c.margin_p_value(r)}
                            for c, r, _ in ranked])
         significant = [(c, r, s) for c, r, s in ranked
                        if r.p_value < threshold and r.explained_fraction >= min_explained
-                       and c.plausible(r.parameters)]
+                       and c.plausible(r.parameters) and c.margin_p_value(r) < threshold]
         log.info("diagnosis iteration", extra={
             "iteration": it, "candidates": len(results),
             "significant": [c.name for c, _, _ in significant]})

@@ -2,8 +2,12 @@
 
 * ``gps_velocity`` — filter 1's velocity innovations (m/s, N/E/D) with their predicted std
   (the filter's own ``H P H' + R``), per GPS epoch.
+* ``attitude_fix`` — filter 1's innovations of filter 2's attitude fixes (rad, roll and
+  heading given pitch) with their predicted std.
 * ``carrier_phase`` — filter 2's double-difference innovations (cycles) with predicted std.
 * ``probe_accel`` — the flexure filter's accelerometer innovations (m/s^2).
+* ``probe_rigid`` — the probe accelerometers' x and y minus a rigid wing's prediction from
+  the IMU (m/s^2): the probe's timing and lever arm, free of the air's turbulence.
 * ``wind`` — the wind's departure from a smooth wind (1 Hz block means of the 20 Hz wind
   minus a least-squares spline in time with knots every ``WIND_KNOT_S``): what the probe,
   its lever arm and its timing get wrong shows up there (a flow-angle offset moves with
@@ -21,11 +25,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from scipy.interpolate import make_lsq_spline
+from scipy.signal import butter, sosfiltfilt
 
 from processing.diagnostics.residual_tests import ResidualStream, classify_manoeuvres
 
 WIND_KNOT_S = 300.0
 WIND_BLOCK_S = 1.0
+#: Band of the probe_rigid stream (Hz): the aircraft's own motion, below the wing's mode.
+PROBE_RIGID_BAND_HZ = (0.1, 2.0)
 
 
 def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame | None:
@@ -56,6 +63,26 @@ def gps_velocity_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> Residual
                           manoeuvre_context(nav, t), rate_hz=rate)
 
 
+def attitude_fix_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream | None:
+    """Filter 1's innovations of filter 2's attitude fixes (roll, heading given pitch; rad).
+
+    What the velocity matching makes of the attitude against what the carrier phase
+    measures: an accelerometer triad skewed against the gyros tilts the one but not the
+    other, most in turns, where the specific force leaves the vertical.
+    """
+    cols = ["fix_innovation_roll_rad", "fix_innovation_heading_rad"]
+    if not all(c in res for c in cols):
+        return None
+    r = res[np.all(np.isfinite(res[cols].to_numpy()), axis=1)].reset_index(drop=True)
+    if len(r) < 50:
+        return None
+    t = r["gps_time_s"].to_numpy()
+    std = r[["fix_predicted_std_roll_rad", "fix_predicted_std_heading_rad"]].to_numpy()
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 5.0
+    return ResidualStream("attitude_fix", t, r[cols].to_numpy(), std, ["roll", "heading"],
+                          manoeuvre_context(nav, t), rate_hz=rate)
+
+
 def carrier_phase_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
     used = res["used"].to_numpy(bool) if "used" in res else np.ones(len(res), bool)
     r = res[used].reset_index(drop=True)
@@ -66,20 +93,42 @@ def carrier_phase_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> Residua
                           manoeuvre_context(nav, r["gps_time_s"].to_numpy()), rate_hz=5.0)
 
 
-def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
-    t = res["gps_time_s"].to_numpy()
+def adp_stamp_shift_s(config) -> float:
+    """The known ADP delay (s): probe samples are keyed by their bus stamps in the streams.
+
+    The chain places probe samples at their sampling instant (stamp less the known delay);
+    keying the residuals by the stamp keeps a probe of the delay sample-aligned with the
+    run it is compared with.
+    """
+    known = config.known("adp_time_offset") if config is not None else None
+    return float(known.get("ms", 0.0)) / 1e3 if known else 0.0
+
+
+def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
+                       shift_s: float = 0.0) -> ResidualStream:
+    t = res["gps_time_s"].to_numpy() + shift_s
     cols = [c for c in ("innovation_x", "innovation_y", "innovation_z") if c in res]
     stds = [c.replace("innovation_", "innovation_std_") for c in cols]
     return ResidualStream("probe_accel", t, res[cols].to_numpy(), res[stds].to_numpy(),
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
-def rigid_probe_accel_stream(state, std: np.ndarray | None = None) -> ResidualStream | None:
+def rigid_probe_accel_stream(state, std: np.ndarray | None = None,
+                             name: str = "probe_accel", components: str = "xyz",
+                             band_hz: tuple[float, float] | None = None
+                             ) -> ResidualStream | None:
     """Probe accelerometers minus what a rigid wing's probe would sense (Eq. 50, d = 0).
 
-    The stream the flexure candidate is tested in when the model has no flexure: the
-    bending mode's acceleration is left here. High-passed over 2 s, because a constant
-    accelerometer bias is not flexure and the flexure filter estimates it separately.
+    Both sides are inertial: the IMU's specific force and body rates carried to the probe
+    head, against the probe's own triad. So what differs is the probe's timing and position
+    (``adp_time_offset``: a delay of the ADP board's samples; ``probe_lever_arm``), and the
+    wing's bending, not the air's turbulence. High-passed over 2 s, because a constant
+    accelerometer bias is neither and the flexure filter estimates it separately. As
+    ``probe_accel`` (x, y, z) it is the stream the flexure candidate is tested in when the
+    model has no flexure; as ``probe_rigid`` (x, y: the bending lives in z) it carries the
+    probe's timing and lever arm whatever the flexure model, in ``band_hz`` (zero-phase
+    band-pass, then every fourth sample): above the band the two triads' noise dominates,
+    and its derivative would inflate the sensitivity of a time shift.
     """
     from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
 
@@ -91,13 +140,26 @@ def rigid_probe_accel_stream(state, std: np.ndarray | None = None) -> ResidualSt
     n = 80  # 2 s at 40 Hz
     if t.size <= 2 * n:
         return None
-    smooth = np.column_stack([np.convolve(r[:, j], np.ones(n) / n, mode="same")
-                              for j in range(3)])
-    r, t = (r - smooth)[n:-n], t[n:-n]
+    cols = ["xyz".index(c) for c in components]
+    if band_hz is None:
+        smooth = np.column_stack([np.convolve(r[:, j], np.ones(n) / n, mode="same")
+                                  for j in cols])
+        r, t = (r[:, cols] - smooth)[n:-n], t[n:-n]
+    else:
+        sos = butter(4, band_hz, btype="band", fs=40.0, output="sos")
+        r = sosfiltfilt(sos, r[:, cols] - np.median(r[:, cols], axis=0), axis=0)
+        r, t = r[n:-n], t[n:-n]
+    t = t + adp_stamp_shift_s(state.config)
+    if band_hz is not None:
+        # The first sample of each 0.1 s of stamps: runs that lose a sample at an edge
+        # still keep the same samples everywhere else.
+        _, first = np.unique(np.floor(t / 0.1 + 1e-6), return_index=True)
+        r, t = r[first], t[first]
     if std is None:
         std = np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-3)
-    return ResidualStream("probe_accel", t, r, np.broadcast_to(std, r.shape).copy(),
-                          ["x", "y", "z"], None, rate_hz=40.0,
+    context = manoeuvre_context(state.products.get("navigation"), t) if band_hz else None
+    return ResidualStream(name, t, r, np.broadcast_to(std, r.shape).copy(),
+                          list(components), context, rate_hz=40.0 if band_hz is None else 10.0,
                           meta={"std": np.asarray(std).tolist()})
 
 
@@ -217,14 +279,22 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
     res = state.residuals
     if "filter1_innovations" in res and len(res["filter1_innovations"]):
         out["gps_velocity"] = gps_velocity_stream(res["filter1_innovations"], nav)
+        fix = attitude_fix_stream(res["filter1_innovations"], nav)
+        if fix is not None:
+            out["attitude_fix"] = fix
     if "filter2_innovations" in res and len(res["filter2_innovations"]):
         out["carrier_phase"] = carrier_phase_stream(res["filter2_innovations"], nav)
     if "flex_innovations" in res and len(res["flex_innovations"]):
-        out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav)
+        out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav,
+                                                adp_stamp_shift_s(state.config))
     elif not state.config.models("wing_flex"):
         pa = rigid_probe_accel_stream(state, fixed_std.get("probe_accel"))
         if pa is not None:
             out["probe_accel"] = pa
+    pr = rigid_probe_accel_stream(state, fixed_std.get("probe_rigid"), "probe_rigid", "xy",
+                                  PROBE_RIGID_BAND_HZ)
+    if pr is not None:
+        out["probe_rigid"] = pr
     if "wind" in state.products:
         ws = wind_stream(state.products["wind"], nav, fixed_std.get("wind"))
         if ws.values.size:

@@ -947,6 +947,9 @@ def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
                 sfx[0, 0] += rv[base]
                 sfx[1, 1] += rv[base + 1]
                 nis2 = float(np.dot(nfix, np.linalg.solve(sfx, nfix)))
+                for a in range(2):
+                    e_nu[j, 9 + a] = nfix[a]
+                    e_sd[j, 3 + a] = np.sqrt(sfx[a, a])
                 if nis2 <= gate[2]:
                     for a in range(2):
                         _scalar_update(x, p, hm[base + a], rv[base + a], nu[base + a], u)
@@ -1294,7 +1297,8 @@ def innovation_table(ep_t, e, mode) -> pd.DataFrame:
     nu, std, flag = e["nu"], e["sd"], e["flag"]
     has = (flag & (FLAG_VEL_USED | FLAG_VEL_REJECTED)) != 0
     avg = np.where(has[:, None], nu[:, :3], np.nan)
-    std = np.where(has[:, None], std, np.nan)
+    fix_nu, fix_std = nu[:, 9:11], std[:, 3:5]
+    std = np.where(has[:, None], std[:, :3], np.nan)
     acc = e["acc"]
     out = {"gps_time_s": ep_t}
     for i, ax in enumerate("ned"):
@@ -1307,6 +1311,11 @@ def innovation_table(ep_t, e, mode) -> pd.DataFrame:
         for b in range(2):
             for i, ax in enumerate("ned"):
                 out[f"innovation{b + 1}_{ax}_ms"] = np.where(has, nu[:, 3 + 3 * b + i], np.nan)
+    # Filter 2's attitude fixes (roll, heading given pitch) against the prediction, rad.
+    for i, ax in enumerate(("roll", "heading")):
+        out[f"fix_innovation_{ax}_rad"] = fix_nu[:, i]
+        out[f"fix_predicted_std_{ax}_rad"] = fix_std[:, i]
+    out["fix_used"] = (flag & FLAG_FIX_USED) != 0
     out["used"] = (flag & FLAG_VEL_USED) != 0
     out["rejected"] = (flag & FLAG_VEL_REJECTED) != 0
     out["flags"] = flag.astype(np.int64)
@@ -1360,7 +1369,7 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
     e = dict(k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
              dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
              nom=np.zeros((mep, 19)),
-             nu=np.full((mep, 9), np.nan), sd=np.full((mep, 3), np.nan), nis=np.zeros(mep),
+             nu=np.full((mep, 11), np.nan), sd=np.full((mep, 5), np.nan), nis=np.zeros(mep),
              dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
              acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
     nr = mep if opts.record else 1
