@@ -64,6 +64,34 @@ def test_undeclared_alpha_offset_is_found_and_the_vertical_wind_bias_goes(tmp_pa
     assert a["wind_vertical_rms_ms"] < b["wind_vertical_rms_ms"]
 
 
+def test_undeclared_adp_delay_is_found_in_the_probe_accelerometers(tmp_path):
+    """An ADP delay of 40 ms left out: the probe's own accelerometers lag the IMU's motion
+    carried to the probe head (both inertial, so the air's turbulence is not in it); found
+    first and estimated within 3 ms (the validation's scatter over seeds is under 1 ms);
+    the wind errors fall."""
+    doc, _ = _diagnose(tmp_path, 100, {"adp_time_offset": 40.0}, ["adp_time_offset"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "adp_time_offset"
+    assert first["parameters"]["ms"] == pytest.approx(40.0, abs=3.0)
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert a["wind_horizontal_rms_ms"] < 0.5 * b["wind_horizontal_rms_ms"]
+    assert a["wind_vertical_rms_ms"] < b["wind_vertical_rms_ms"]
+
+
+def test_undeclared_probe_lever_arm_is_found_and_estimated(tmp_path):
+    """The probe head 0.5 m aft of its declared position: the probe accelerometers carry
+    dw/dt x dr beyond the IMU's prediction; found first, estimated within 0.1 m (the
+    negligible size of the effect: 0.1 m changes the wind by < 0.01 m/s)."""
+    doc, _ = _diagnose(tmp_path, 101, {"probe_lever_arm": 0.5}, ["probe_lever_arm"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "probe_lever_arm"
+    assert first["parameters"]["dx_m"] == pytest.approx(0.5, abs=0.1)
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert a["wind_horizontal_rms_ms"] < b["wind_horizontal_rms_ms"]
+
+
 def test_two_undeclared_effects_are_both_found(tmp_path):
     doc, _ = _diagnose(tmp_path, 10, {"gps_lag": 80.0, "probe_alpha_offset": 0.5},
                        ["gps_lag", "probe_alpha_offset"])
@@ -79,8 +107,9 @@ def test_clean_flight_with_absent_effects_raises_no_alarm(tmp_path):
     validation/closed_loop.py)."""
     off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
            "probe_lever_arm": 0.0, "gps_lag": 0.0}
-    doc, _ = _diagnose(tmp_path, 11, off, ["probe_alpha_offset", "probe_beta_offset"])
+    left_out = ["probe_alpha_offset", "probe_beta_offset", "probe_lever_arm", "adp_time_offset"]
+    doc, _ = _diagnose(tmp_path, 11, off, left_out)
     tested = {t["effect"] for t in doc["tested"][0]} if doc["tested"] else set()
-    assert tested >= {"probe_alpha_offset", "probe_beta_offset"}
+    assert tested >= set(left_out)
     assert doc["iterations"] == [], [(i["effect"], i["p_value"]) for i in doc["iterations"]]
     assert np.isfinite([t["statistic"] for t in doc["tested"][0]]).all()

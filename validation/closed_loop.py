@@ -1,13 +1,15 @@
 """The closed loop over the effect catalogue and seeds, and its false-alarm rate.
 
     python -m validation.closed_loop [--seeds 2] [--effects gps_lag,...] [--clean 6]
+                                     [--pairs 1] [--scenario calibration]
 
 For each effect: simulate a flight carrying it (every other effect present and declared),
 leave it out of aircraft.toml, run the loop, and print whether it was named first, its
 estimate against the truth, and the true errors before and after. Then the false-alarm
 rate on clean flights whose configuration leaves out effects that are absent from the data.
-Navigation and wind effects fly the 5-minute ``short`` scenario; the temperature effects
-need calibration legs and fly ``calibration``.
+Every case flies the 27-minute ``calibration`` scenario (legs, sideslips, orbits at three
+banks, speed changes: the manoeuvres that separate the effects); ``--scenario short`` flies
+the 5-minute flight instead. ``--pairs`` leaves two effects out of one flight.
 """
 
 from __future__ import annotations
@@ -26,21 +28,21 @@ from processing.simulation.run import simulate
 
 #: effect -> (scenario, magnitudes to try, how to read the true parameter)
 CASES = {
-    "gps_lag": ("short", [70.0, 110.0], "ms"),
-    "antenna_lever_arm": ("short", [0.4, -0.3], "dx_m"),
-    "probe_lever_arm": ("short", [0.5], "dx_m"),
-    "probe_alpha_offset": ("short", [0.5, -0.4], "deg"),
-    "probe_beta_offset": ("short", [0.4, -0.5], "deg"),
-    "adp_time_offset": ("short", [40.0], "ms"),
-    "accel_bias": ("short", [8.0], None),
-    "gyro_bias": ("short", [200.0], None),
-    "accel_cross_axis": ("short", [4.0], None),
-    "gyro_cross_axis": ("short", [4.0], None),
-    "wing_flex": ("short", [1.0], None),
-    "cycle_slips": ("short", [4.0], None),
-    "second_order_attitude": ("short", [1.0], None),
-    "housing_lag": ("calibration", [0.0155], None),
-    "recovery_factor": ("calibration", [0.78], "delta"),
+    "gps_lag": ("calibration", [70.0, 110.0], "ms"),
+    "antenna_lever_arm": ("calibration", [0.4, -0.3], "dx_m"),
+    "probe_lever_arm": ("calibration", [0.5, -0.3], "dx_m"),
+    "probe_alpha_offset": ("calibration", [0.5, -0.4], "deg"),
+    "probe_beta_offset": ("calibration", [0.4, -0.5], "deg"),
+    "adp_time_offset": ("calibration", [40.0, 20.0], "ms"),
+    "accel_bias": ("calibration", [8.0, 5.0], None),
+    "gyro_bias": ("calibration", [200.0, 100.0], None),
+    "accel_cross_axis": ("calibration", [4.0, 3.0], None),
+    "gyro_cross_axis": ("calibration", [4.0, 2.0], None),
+    "wing_flex": ("calibration", [1.0, 0.5], None),
+    "cycle_slips": ("calibration", [4.0, 2.0], None),
+    "second_order_attitude": ("calibration", [1.0], None),
+    "housing_lag": ("calibration", [0.0155, 0.03], None),
+    "recovery_factor": ("calibration", [0.78, 0.62], "delta"),
 }
 ERRORS = ("wind_horizontal_rms_ms", "wind_vertical_rms_ms", "temperature_rms_c",
           "heading_rms_deg", "velocity_horizontal_rms_ms")
@@ -60,7 +62,8 @@ def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
     """True values of an effect the model carries as filter states, in the report's units.
 
     Accelerometer biases in mg, gyro biases in deg/h at the end of the flight (they drift),
-    cross-axis angles in mrad in the order dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3.
+    cross-axis angles in mrad in the order dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3, the
+    housing's lambda_e in 1/s.
     """
     par = pd.read_parquet(truth_dir / "parameters.parquet").set_index("name")["value"]
     if effect == "accel_bias":
@@ -68,6 +71,8 @@ def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
     if effect == "gyro_bias":
         err = pd.read_parquet(truth_dir / "imu_errors.parquet")
         return np.degrees(np.array([err[f"gyro_bias_{a}_rads"].iloc[-1] for a in "xyz"])) * 3600
+    if effect == "housing_lag":
+        return np.array([par["lambda_e"]])
     if effect in ("accel_cross_axis", "gyro_cross_axis"):
         m = {(i, j): par[f"{effect}_{i}{j}"] for i in range(3) for j in range(3)}
         return 1e3 * np.array([m[0, 1], -m[0, 2], -m[1, 0], m[1, 2], m[2, 0], -m[2, 1]])
@@ -82,6 +87,8 @@ def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
     est = iteration.get("in_model_estimate")
     if truth is None or est is None:
         return None, None
+    if isinstance(est, dict):  # the housing's lambda_e fitted on the calibration legs
+        est = [est.get("lambda_e", np.nan)]
     err = np.asarray(est, float) - truth
     return float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(truth**2)))
 
@@ -108,6 +115,61 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
             "estimate": est, "truth": truth if key else None,
             "state_error_rms": state_err, "state_truth_rms": state_truth,
             "before": before, "after": after, "seconds": dt}
+
+
+#: Two undeclared effects at once: (effect, value) pairs and the scenario they fly.
+PAIRS = [
+    (("gps_lag", 90.0), ("antenna_lever_arm", 0.4), "calibration"),
+    (("adp_time_offset", 30.0), ("probe_lever_arm", 0.4), "short"),
+    (("gps_lag", 80.0), ("probe_alpha_offset", 0.5), "short"),
+    (("housing_lag", 0.0155), ("recovery_factor", 0.78), "calibration"),
+]
+
+
+def run_pair(pair, seed: int) -> dict:
+    """Both effects of a pair left out of one flight: the order found, the estimates, the
+    confounding the first iteration reports, and the true errors before and after."""
+    (e1, v1), (e2, v2), scenario = pair
+    with tempfile.TemporaryDirectory(prefix="flightmet-pair-") as tmp:
+        tmp = Path(tmp)
+        s = simulate(scenario, seed, tmp, {e1: v1, e2: v2}, [e1, e2])
+        fid = s["flights"][0]["flight_id"]
+        doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
+        truths = {e: true_parameter(e, v, tmp / "truth" / fid) for e, v in ((e1, v1), (e2, v2))}
+    its = doc["iterations"]
+    found = {}
+    for it in its:
+        key = CASES.get(it["effect"], (None, None, None))[2]
+        found[it["effect"]] = it["parameters"].get(key) if key else None
+    conf = [c for it in its[:1] for c in it.get("confounded_with", [])]
+    return {"pair": f"{e1} {v1:g} + {e2} {v2:g}", "scenario": scenario, "seed": seed,
+            "found": [it["effect"] for it in its], "estimates": found, "truths": truths,
+            "confounded": [(c["effect"], round(c["correlation"], 2),
+                            [m["manoeuvre"] for m in c["separating_manoeuvres"][:2]])
+                           for c in conf],
+            "before": its[0]["before"].get("true_error", {}) if its else {},
+            "after": its[-1]["after"].get("true_error", {}) if its else {}}
+
+
+def print_pairs(seeds: int) -> list[dict]:
+    """The table of two-effect flights."""
+    print("\n| effects left out | scenario | seed | found (in order) | both? | estimates "
+          "(truth) | confounded in iteration 1 | wind h | wind w | temperature |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for pair in PAIRS:
+        for seed in range(200, 200 + seeds):
+            r = run_pair(pair, seed)
+            rows.append(r)
+            both = {pair[0][0], pair[1][0]} <= set(r["found"])
+            est = ", ".join(f"{e} {_fmt(v)} ({_fmt(r['truths'].get(e))})"
+                            for e, v in r["estimates"].items())
+            b, a = r["before"], r["after"]
+            print(f"| {r['pair']} | {r['scenario']} | {seed} | {', '.join(r['found']) or 'none'}"
+                  f" | {'yes' if both else 'NO'} | {est} | {r['confounded'] or '-'} | "
+                  + " | ".join(f"{_fmt(b.get(m))} -> {_fmt(a.get(m))}" for m in ERRORS[:3])
+                  + " |", flush=True)
+    return rows
 
 
 def clean_alarms(seeds: list[int]) -> tuple[int, int]:
@@ -155,6 +217,8 @@ def main() -> None:
     ap.add_argument("--clean", type=int, default=6, help="clean flights for the false alarms")
     ap.add_argument("--json", help="also write the rows here")
     ap.add_argument("--scenario", help="fly every case in this scenario instead")
+    ap.add_argument("--pairs", type=int, default=1,
+                    help="seeds per pair of undeclared effects (0: none)")
     args = ap.parse_args()
     rows = []
     print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
@@ -174,6 +238,8 @@ def main() -> None:
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
                       f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
                       f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)
+    if args.pairs:
+        rows += print_pairs(args.pairs)
     if args.clean:
         alarms, n = clean_alarms(list(range(300, 300 + args.clean)))
         print(f"\nfalse alarms on clean flights: {alarms} of {n} at alpha = 0.01 per "

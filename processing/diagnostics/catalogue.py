@@ -122,7 +122,7 @@ def catalogue() -> list[Candidate]:
                   lambda cfg, est: _switch("gps_lag")(cfg), _in_model("gps_lag"),
                   model_estimate=lambda e: {"ms": e["mean"]} if isinstance(e, dict) else
                   {"ms": e}, bounds={"ms": 300.0}),
-        Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams + ["attitude_fix"],
+        Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams,
                   "velocity innovation ~ w x r_antenna in turns",
                   lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),
                   _in_model("antenna_lever_arm"), prepare=lambda cfg: _antenna(cfg, {}),
