@@ -43,7 +43,8 @@ def test_undeclared_gps_lag_is_found_estimated_and_removed(tmp_path):
     assert a["wind_horizontal_rms_ms"] < b["wind_horizontal_rms_ms"]
     saved = json.loads((tmp_path / "report" / doc["flight_id"] / "diagnosis.json").read_text())
     assert saved["iterations"][0]["effect"] == "gps_lag"
-    assert (tmp_path / "report" / doc["flight_id"] / "report.html").exists()
+    page = (tmp_path / "report" / doc["flight_id"] / "report.html").read_text()
+    assert "gps_lag" in page and "NIS before" in page and "iteration_1.png" in page
 
 
 @pytest.mark.parametrize("offset", [0.4, -0.6])

@@ -162,6 +162,30 @@ def print_diagnosis(doc: dict) -> None:
         print(f"unexplained: {u['stream']}: {u['description']} ({u['where']})")
 
 
+def write_peer_comparison(folder: Path, att: dict, att_all: dict, bias: dict, lag) -> None:
+    """``peer_comparison.json`` and a section of report.html: ours against the onboard EKF."""
+    import html
+    import json
+
+    doc = {"peer": "onboard EKF of the UMN Thor flight computer",
+           "attitude_from_convergence_to_landing_deg": att, "attitude_whole_record_deg": att_all,
+           "biases": bias, "gps_lag_ms": lag}
+    (folder / "peer_comparison.json").write_text(json.dumps(doc, indent=1, default=float))
+    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v['rms']:.2f}</td><td>{v['mean']:+.2f}"
+                   f"</td></tr>" for k, v in att.items())
+    brow = "".join(f"<tr><td>{html.escape(k)}</td><td>{v['ours']:+.1f}</td><td>{v['ekf']:+.1f}"
+                   f"</td></tr>" for k, v in bias.items())
+    section = (f"<h2>Against the onboard EKF (peer)</h2><p>attitude, ours minus EKF, from "
+               f"{CONVERGENCE_S:.0f} s after alignment to landing</p><table border='1' "
+               f"cellspacing='0' cellpadding='3'><tr><th>angle</th><th>RMS deg</th>"
+               f"<th>mean deg</th></tr>{rows}</table><p>sensor biases (ours from the final "
+               f"model's filter states)</p><table border='1' cellspacing='0' cellpadding='3'>"
+               f"<tr><th>bias</th><th>ours</th><th>EKF</th></tr>{brow}</table>")
+    page = folder / "report.html"
+    text = page.read_text()
+    page.write_text(text.replace("</body></html>", section + "</body></html>"))
+
+
 def final_navigation(flight, doc: dict):
     """The chain's state under the loop's final model (known IMU errors applied)."""
     from processing.diagnostics.flight_chain import FlightChain
@@ -205,6 +229,7 @@ def run(report_dir: Path, alpha: float = 0.01, window: tuple | None = None) -> d
     lag = navrep.get("smoothed_gps_lag_ms", navrep.get("gps_lag_ms"))
     print(f"GPS lag in the final model: {lag}")
     print(f"chain runs {doc['chain_runs']}, run time {seconds:.0f} s")
+    write_peer_comparison(report_dir / flight.flight_id, att, att_all, bias, lag)
     return {"doc": doc, "attitude": att, "attitude_whole": att_all, "biases": bias,
             "gps_lag": lag, "seconds": seconds, "navigation_report": navrep}
 

@@ -74,22 +74,64 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
+def _stream_table(before: dict, after: dict) -> str:
+    """Residual RMS (normalised units of each stream), NIS and Ljung-Box p per stream."""
+    head = ("<tr><th>stream</th><th>component</th><th>RMS before</th><th>RMS after</th>"
+            "<th>NIS before</th><th>NIS after</th><th>whiteness p before</th>"
+            "<th>whiteness p after</th></tr>")
+    rows = []
+    for name, comps in before.get("innovation_rms", {}).items():
+        for c, rms in comps.items():
+            rows.append(
+                f"<tr><td>{html.escape(name)}</td><td>{html.escape(c)}</td><td>{_fmt(rms)}</td>"
+                f"<td>{_fmt(after.get('innovation_rms', {}).get(name, {}).get(c))}</td>"
+                f"<td>{_fmt(before.get('nis', {}).get(name))}</td>"
+                f"<td>{_fmt(after.get('nis', {}).get(name))}</td>"
+                f"<td>{_fmt(before.get('whiteness_p', {}).get(name, {}).get(c))}</td>"
+                f"<td>{_fmt(after.get('whiteness_p', {}).get(name, {}).get(c))}</td></tr>")
+    return f"<table border='1' cellspacing='0' cellpadding='3'>{head}{''.join(rows)}</table>"
+
+
+def _ranking(tested: list[dict]) -> str:
+    """The candidates of one iteration, most explaining first."""
+    rows = "".join(
+        f"<tr><td>{html.escape(t['effect'])}</td><td>{t['statistic']:.1f}</td>"
+        f"<td>{t['p_value']:.2g}</td><td>{100 * t['explained_fraction']:.2f} %</td>"
+        f"<td>{_fmt(t['parameters'])}</td><td>{'yes' if t['plausible'] else 'no'}</td></tr>"
+        for t in tested)
+    return ("<table border='1' cellspacing='0' cellpadding='3'><tr><th>candidate</th>"
+            "<th>LM</th><th>p</th><th>explains</th><th>estimate</th><th>plausible</th></tr>"
+            f"{rows}</table>")
+
+
 def write_html(doc: dict, folder: Path) -> Path:
     """A human-readable page of one flight's diagnosis."""
     rows = []
+    tested = doc.get("tested", [])
     for k, it in enumerate(doc["iterations"], 1):
         te_b = it["before"].get("true_error", {})
         te_a = it["after"].get("true_error", {})
         te = "".join(f"<li>{html.escape(m)}: {_fmt(te_b.get(m))} &rarr; {_fmt(te_a.get(m))}</li>"
                       for m in te_b)
+        te = f"<p>true errors before &rarr; after:</p><ul>{te}</ul>" if te else ""
+        conf = "".join(
+            f"<li>{html.escape(c['effect'])}: canonical correlation {c['correlation']:.2f}; "
+            f"separated best in {', '.join(m['manoeuvre'] for m in c['separating_manoeuvres'])}"
+            "</li>" for c in it.get("confounded_with", []))
+        conf = f"<p>confounded with:</p><ul>{conf}</ul>" if conf else ""
         fig = f"iteration_{k}.png"
         img = f'<img src="{fig}" width="720">' if (folder / fig).exists() else ""
+        rank = _ranking(tested[k - 1]) if k - 1 < len(tested) else ""
         rows.append(
             f"<h2>{k}. {html.escape(it['effect'])}</h2><p>{html.escape(it['signature'])}</p>"
             f"<p>estimate {_fmt(it['parameters'])} &plusmn; {_fmt(it['uncertainty'])}; "
             f"LM statistic {it['statistic']:.1f} (p = {it['p_value']:.2g}, threshold "
             f"{it['threshold']:.2g}); explains {100 * it['explained_fraction']:.1f} % of the "
-            f"residual power</p><ul>{te}</ul>{img}")
+            f"residual power</p>{conf}{te}<p>residuals before &rarr; after:</p>"
+            f"{_stream_table(it['before'], it['after'])}{img}"
+            f"<p>candidates tested in this iteration:</p>{rank}")
+    if len(tested) > len(doc["iterations"]):
+        rows.append("<h2>Last test: nothing significant</h2>" + _ranking(tested[-1]))
     left = "".join(f"<li><b>{html.escape(u['stream'])}</b>: {html.escape(u['description'])} "
                    f"({html.escape(u['where'])})</li>" for u in doc["unexplained"]) or \
         "<li>nothing significant left in any stream</li>"
