@@ -201,7 +201,7 @@ def parameter_error(row: dict) -> str:
     if row["estimate"] is not None and row["truth"] is not None:
         return f"{row['estimate'] - row['truth']:+.3f}"
     if row.get("state_error_rms") is not None:
-        return f"rms {row['state_error_rms']:.2f} (of {row['state_truth_rms']:.2f})"
+        return f"rms {row['state_error_rms']:.3g} (of {row['state_truth_rms']:.3g})"
     return "-"
 
 

@@ -127,7 +127,7 @@ def rigid_probe_accel_stream(state, std: np.ndarray | None = None,
     ``probe_accel`` (x, y, z) it is the stream the flexure candidate is tested in when the
     model has no flexure; as ``probe_rigid`` (x, y: the bending lives in z) it carries the
     probe's timing and lever arm whatever the flexure model, in ``band_hz`` (zero-phase
-    band-pass, then every fourth sample): above the band the two triads' noise dominates,
+    band-pass, then one sample per 0.1 s): above the band the two triads' noise dominates,
     and its derivative would inflate the sensitivity of a time shift.
     """
     from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
@@ -140,27 +140,32 @@ def rigid_probe_accel_stream(state, std: np.ndarray | None = None,
     n = 80  # 2 s at 40 Hz
     if t.size <= 2 * n:
         return None
-    cols = ["xyz".index(c) for c in components]
+    r = r[:, ["xyz".index(c) for c in components]]
     if band_hz is None:
         smooth = np.column_stack([np.convolve(r[:, j], np.ones(n) / n, mode="same")
-                                  for j in cols])
-        r, t = (r[:, cols] - smooth)[n:-n], t[n:-n]
+                                  for j in range(r.shape[1])])
+        r, t = (r - smooth)[n:-n], t[n:-n] + adp_stamp_shift_s(state.config)
     else:
-        sos = butter(4, band_hz, btype="band", fs=40.0, output="sos")
-        r = sosfiltfilt(sos, r[:, cols] - np.median(r[:, cols], axis=0), axis=0)
-        r, t = r[n:-n], t[n:-n]
-    t = t + adp_stamp_shift_s(state.config)
-    if band_hz is not None:
-        # The first sample of each 0.1 s of stamps: runs that lose a sample at an edge
-        # still keep the same samples everywhere else.
-        _, first = np.unique(np.floor(t / 0.1 + 1e-6), return_index=True)
-        r, t = r[first], t[first]
+        r, t = _band_limited(r, t + adp_stamp_shift_s(state.config), band_hz, n)
     if std is None:
         std = np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-3)
     context = manoeuvre_context(state.products.get("navigation"), t) if band_hz else None
     return ResidualStream(name, t, r, np.broadcast_to(std, r.shape).copy(),
                           list(components), context, rate_hz=40.0 if band_hz is None else 10.0,
                           meta={"std": np.asarray(std).tolist()})
+
+
+def _band_limited(r: np.ndarray, t_stamp: np.ndarray, band_hz, edge: int):
+    """Zero-phase band-pass of 40 Hz samples, edges dropped, one sample per 0.1 s of stamps.
+
+    Picking the first sample of each 0.1 s of bus stamps (not every fourth sample) keeps
+    the same samples in runs that lose one at an edge, so probes compare sample by sample.
+    """
+    sos = butter(4, band_hz, btype="band", fs=40.0, output="sos")
+    r = sosfiltfilt(sos, r - np.median(r, axis=0), axis=0)[edge:-edge]
+    t_stamp = t_stamp[edge:-edge]
+    _, first = np.unique(np.floor(t_stamp / 0.1 + 1e-6), return_index=True)
+    return r[first], t_stamp[first]
 
 
 def wind_residual(wind: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
