@@ -138,9 +138,12 @@ def run_pair(pair, seed: int) -> dict:
         truths = {e: true_parameter(e, v, tmp / "truth" / fid) for e, v in ((e1, v1), (e2, v2))}
     its = doc["iterations"]
     found = {}
+    final = doc.get("final_estimates", {})
     for it in its:
         key = CASES.get(it["effect"], (None, None, None))[2]
-        found[it["effect"]] = it["parameters"].get(key) if key else None
+        value = final.get(it["effect"], it["parameters"]) if it.get("score_estimate") is None \
+            else it["parameters"]
+        found[it["effect"]] = value.get(key) if key else None
     conf = [c for it in its[:1] for c in it.get("confounded_with", [])]
     return {"pair": f"{e1} {v1:g} + {e2} {v2:g}", "scenario": scenario, "seed": seed,
             "found": [it["effect"] for it in its], "estimates": found, "truths": truths,

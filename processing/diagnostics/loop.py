@@ -16,13 +16,16 @@ Per iteration:
    the residual power, and, where the effect has a negligible size, its estimate exceeds
    that size at the same level;
 3. the significant candidate that explains most is added with its estimate, the chain is
-   rerun, and the before/after figures are recorded;
+   rerun, and the before/after figures are recorded; values added in earlier iterations
+   (calibrations, positions, delays) are refined again with the new effect in the model,
+   because a confounded parameter found first takes up part of the one found later;
 4. the loop stops when no candidate is significant, and lists the streams whose tests still
    fail as structure that no catalogued effect explains, with where it lives.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -78,6 +81,10 @@ class Candidate:
     #: noise: the loop asks whether the effect exceeds it, not merely whether it is non-zero
     #: (a stream precise enough makes any tiny imperfection significant)
     negligible: dict = field(default_factory=dict)
+    #: True when ``add`` puts the estimated value in the model (a calibration, a position,
+    #: a known delay) rather than a state the model estimates itself: such values are
+    #: re-estimated when a later effect joins, because confounded parameters shift
+    value_added: bool = False
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
@@ -235,6 +242,41 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
     return out
 
 
+def _replay(config: Any, history: list, skip: int | None = None) -> Any:
+    """The starting configuration with the added effects applied in order (one skipped)."""
+    for k, (cand, estimate) in enumerate(history):
+        if k != skip:
+            config = cand.add(config, estimate)
+    return config
+
+
+def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[Any, Any, list]:
+    """Refine every earlier value-added effect with the later ones in the model.
+
+    An effect found first may have taken up part of a confounded one found later (an
+    antenna lever arm absorbs a GPS lag at constant speed, a flow-angle offset a mean
+    pitch error): with the later effect in the model, its Gauss-Newton refinement starts
+    again from its estimate. Returns the configuration, its run and what changed.
+    """
+    changes = []
+    config, run = _replay(start, history), None
+    for j, (cand, estimate) in enumerate(history[:-1]):
+        if not (cand.value_added and cand.parameters):
+            continue
+        without = _replay(start, history, skip=j)
+        res = copy.deepcopy(results[j])
+        res.parameters.update(estimate)
+        config, run, res = refine(chain, without, cand, res)
+        new = {k: res.parameters[k] for k in cand.parameters}
+        changes.append({"effect": cand.name, "before": dict(estimate), "after": new,
+                        "uncertainty": {k: res.uncertainty.get(k) for k in cand.parameters}})
+        history[j] = (cand, new)
+        config = _replay(start, history)
+    if run is None:
+        return config, None, changes
+    return config, chain.run(config), changes
+
+
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
                 min_explained: float = 0.001, max_iterations: int = 6,
                 on_iteration=None) -> dict:
@@ -244,6 +286,9 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     figures).
     """
     run = chain.run(config)
+    start = config
+    history: list = []  # (candidate, estimate) in the order added
+    added_results: list = []
     iterations, tested_log, rejected = [], [], []
     for it in range(max_iterations):
         pending = [c for c in catalogue if not c.in_model(config)]
@@ -290,6 +335,12 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         before = summarise(run)
         run_before = run
         config, run = new_config, new_run
+        history.append((cand, {k: res.parameters[k] for k in cand.parameters}))
+        added_results.append(res)
+        changes = []
+        if any(c.value_added and c.parameters for c, _ in history[:-1]):
+            config, rerun, changes = reestimate(chain, start, history, added_results)
+            run = rerun or chain.run(config)
         iterations.append({
             "effect": cand.name,
             "signature": cand.signature,
@@ -304,6 +355,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "after": summarise(run),
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
             "streams": cand.streams,
+            "re_estimated": changes,
         })
         if cand.model_estimate is not None and iterations[-1]["in_model_estimate"] is not None:
             iterations[-1]["score_estimate"] = dict(res.parameters)
@@ -334,5 +386,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "tested": tested_log,
         "unexplained": left,
         "final_model": getattr(config, "model", None),
+        # after the re-estimations: what each added effect's value ended at
+        "final_estimates": {c.name: est for c, est in history},
         "alpha": alpha,
     }
