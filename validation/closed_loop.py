@@ -104,11 +104,14 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
         its = doc["iterations"]
         first = its[0] if its else None
         state_err, state_truth = state_estimate_error(effect, first, tmp / "truth" / fid)
+        by_hand = {} if its else added_by_hand(effect, value, tmp)
         dt = time.perf_counter() - t0
     key = CASES[effect][2]
     est = first["parameters"].get(key) if first and key else None
-    before = its[0]["before"].get("true_error", {}) if its else {}
+    before = doc["initial"].get("true_error", {})
     after = its[-1]["after"].get("true_error", {}) if its else {}
+    if not its:
+        after = by_hand
     return {"effect": effect, "value": value, "seed": seed,
             "found": [it["effect"] for it in its],
             "first_ok": bool(first and first["effect"] == effect),
@@ -121,7 +124,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
 PAIRS = [
     (("gps_lag", 90.0), ("antenna_lever_arm", 0.4), "calibration"),
     (("adp_time_offset", 30.0), ("probe_lever_arm", 0.4), "short"),
-    (("gps_lag", 80.0), ("probe_alpha_offset", 0.5), "short"),
+    (("gps_lag", 80.0), ("probe_alpha_offset", 0.5), "calibration"),
     (("housing_lag", 0.0155), ("recovery_factor", 0.78), "calibration"),
 ]
 
@@ -173,6 +176,29 @@ def print_pairs(seeds: int) -> list[dict]:
                   + " | ".join(f"{_fmt(b.get(m))} -> {_fmt(a.get(m))}" for m in ERRORS[:3])
                   + " |", flush=True)
     return rows
+
+
+def added_by_hand(effect: str, value: float, folder: Path) -> dict:
+    """True errors with the effect added at its true value: what there was to find.
+
+    For a case the loop does not name: if adding the effect by hand does not lower the
+    true errors either, the model's lack of it costs nothing on this flight.
+    """
+    from processing.config import load_aircraft
+    from processing.diagnostics.catalogue import catalogue
+    from processing.diagnostics.flight_chain import FlightChain
+    from processing.diagnostics.run import find_truth
+    from processing.ingest.flights import ingest
+
+    cfg = load_aircraft(folder / "aircraft.toml")
+    flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                    min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+    cand = next(c for c in catalogue() if c.name == effect)
+    key = CASES[effect][2]
+    estimate = {key: true_parameter(effect, value, folder / "truth" / flight.flight_id)} \
+        if key else {}
+    chain = FlightChain(flight, find_truth(folder / "drive", flight.flight_id, None))
+    return chain.run(cand.add(cfg, estimate)).true_error or {}
 
 
 def clean_alarms(seeds: list[int]) -> tuple[int, int]:
@@ -235,7 +261,8 @@ def main() -> None:
                 r = run_case(effect, value, seed, scenario)
                 rows.append(r)
                 b, a = r["before"], r["after"]
-                print(f"| {effect} | {value:g} | {seed} | {', '.join(r['found']) or 'none'} | "
+                found = ", ".join(r["found"]) or "none (after: added by hand)"
+                print(f"| {effect} | {value:g} | {seed} | {found} | "
                       f"{'yes' if r['first_ok'] else 'NO'} | {_fmt(r['estimate'])} | "
                       f"{_fmt(r['truth'])} | {parameter_error(r)} | {_fmt(b.get(ERRORS[0]))} -> "
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "

@@ -286,6 +286,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     figures).
     """
     run = chain.run(config)
+    initial = summarise(run)
     start = config
     history: list = []  # (candidate, estimate) in the order added
     added_results: list = []
@@ -361,6 +362,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             iterations[-1]["score_estimate"] = dict(res.parameters)
             iterations[-1]["parameters"] = cand.model_estimate(
                 iterations[-1]["in_model_estimate"])
+            history[-1] = (cand, dict(iterations[-1]["parameters"]))
         if on_iteration is not None:
             on_iteration(iterations[-1], run_before, run)
     left = unexplained(run)
@@ -385,6 +387,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "iterations": iterations,
         "tested": tested_log,
         "unexplained": left,
+        "initial": initial,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at
         "final_estimates": {c.name: est for c, est in history},
