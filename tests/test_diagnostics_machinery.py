@@ -155,3 +155,33 @@ def stream_tests_tests_report_nis_and_whiteness():
     t = stream_tests(run.streams["velocity"])
     assert t["nis"]["mean_nis"] > 1.0
     assert t["components"]["v"]["ljung_box"]["p_value"] < 1e-3
+
+
+def test_values_found_first_are_re_estimated_when_a_second_effect_joins():
+    """With both candidates adding their values (not states), the one found first is refined
+    again once the second is in the model: the final estimates match the truth."""
+    cat = [replace(c, value_added=True) for c in toy_catalogue()]
+    chain = ToyChain(toy_data(5, 0.08, 0.02))
+    d = closed_loop(chain, ToyConfig(), cat, alpha=0.01)
+    assert sorted(it["effect"] for it in d["iterations"]) == ["lag", "scale"]
+    second = d["iterations"][1]
+    assert [c["effect"] for c in second["re_estimated"]] == [d["iterations"][0]["effect"]]
+    final = d["final_estimates"]
+    sigma = second["re_estimated"][0]["uncertainty"]["ms"]
+    assert final["lag"]["ms"] == pytest.approx(80.0, abs=4 * sigma + 1.0)
+    assert final["scale"]["ppt"] == pytest.approx(20.0, abs=1.5)
+    assert d["final_model"]["lag"]["ms"] == pytest.approx(final["lag"]["ms"])
+
+
+def test_an_effect_below_its_negligible_size_is_not_added():
+    """A 10 ms lag is significant in 8 minutes of 5 Hz data (estimated 8.6 +- 1.4 ms), but
+    with a negligible size of 10 ms the loop leaves it out, and says how sure it is that it
+    exceeds that size."""
+    data = toy_data(7, 0.010, 0.0)
+    plain = closed_loop(ToyChain(data), ToyConfig(), toy_catalogue()[:1], alpha=0.01)
+    assert [it["effect"] for it in plain["iterations"]] == ["lag"]
+    cat = [replace(toy_catalogue()[0], negligible={"ms": 10.0})]
+    d = closed_loop(ToyChain(data), ToyConfig(), cat, alpha=0.01)
+    assert d["iterations"] == []
+    row = d["tested"][0][0]
+    assert row["p_value"] < 0.01 and row["beyond_negligible_p"] > 0.01
