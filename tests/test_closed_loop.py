@@ -93,6 +93,55 @@ def test_undeclared_probe_lever_arm_is_found_and_estimated(tmp_path):
     assert a["wind_horizontal_rms_ms"] < b["wind_horizontal_rms_ms"]
 
 
+def test_undeclared_accelerometer_biases_are_found_as_filter_states(tmp_path):
+    """8 mg-grade biases left out: found first; once they are filter states their estimates
+    are within 30 % RMS of the true biases (5 minutes of flight: the biases are observed
+    through the attitude change in one orbit) and the vertical wind error falls."""
+    doc, truth = _diagnose(tmp_path, 23, {"accel_bias": 8.0}, ["accel_bias"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "accel_bias"
+    par = pd.read_parquet(truth / "parameters.parquet").set_index("name")["value"]
+    true_mg = np.array([par[f"accel_bias_{a}"] for a in "xyz"]) / 9.80665e-3
+    err = np.asarray(first["in_model_estimate"]) - true_mg
+    assert np.sqrt(np.mean(err**2)) < 0.3 * np.sqrt(np.mean(true_mg**2))
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert a["wind_vertical_rms_ms"] < 0.7 * b["wind_vertical_rms_ms"]
+
+
+def test_undeclared_wing_flexure_is_found_in_the_probe_accelerometers(tmp_path):
+    """The wing's bending left out: the probe accelerometers keep the 4 Hz mode beyond a
+    rigid wing's prediction; the flexure filter is added and the vertical wind error falls
+    by more than 30 % (the tip's bending velocity is no longer in the wind)."""
+    doc, _ = _diagnose(tmp_path, 26, {"wing_flex": 1.0}, ["wing_flex"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "wing_flex"
+    b, a = first["before"]["true_error"], first["after"]["true_error"]
+    assert a["wind_vertical_rms_ms"] < 0.7 * b["wind_vertical_rms_ms"]
+
+
+def test_housing_lag_and_recovery_factor_together_on_the_calibration_flight(tmp_path):
+    """Both temperature effects left out of a calibration flight (lambda_e 0.0155 1/s,
+    recovery 0.78 against the declared 0.70): both found; the recovery error within 0.02
+    (the fit on the level legs: 0.003-0.005 in the validation), lambda_e within 10 % (the
+    paper's target), and the static temperature error falls below 0.05 degC."""
+    from processing.simulation.run import simulate
+
+    simulate("calibration", 201, tmp_path, {"housing_lag": 0.0155, "recovery_factor": 0.78},
+             ["housing_lag", "recovery_factor"])
+    doc = diagnose(tmp_path / "drive", tmp_path / "report",
+                   aircraft=tmp_path / "aircraft.toml")[0]
+    names = [it["effect"] for it in doc["iterations"]]
+    assert set(names[:2]) == {"housing_lag", "recovery_factor"}, doc["tested"]
+    assert doc["final_estimates"]["recovery_factor"]["delta"] == pytest.approx(0.08, abs=0.02)
+    housing = next(it for it in doc["iterations"] if it["effect"] == "housing_lag")
+    assert housing["in_model_estimate"]["lambda_e"] == pytest.approx(0.0155, rel=0.10)
+    before = doc["iterations"][0]["before"]["true_error"]["temperature_rms_c"]
+    after = doc["iterations"][-1]["after"]["true_error"]["temperature_rms_c"]
+    assert before > 0.2 and after < 0.05
+
+
 def test_two_undeclared_effects_are_both_found(tmp_path):
     doc, _ = _diagnose(tmp_path, 10, {"gps_lag": 80.0, "probe_alpha_offset": 0.5},
                        ["gps_lag", "probe_alpha_offset"])
