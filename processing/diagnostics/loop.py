@@ -168,11 +168,12 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
     """
     estimate = {k: res.parameters[k] for k in cand.parameters}
     if cand.parameters:
-        trial = cand.nudge(config, estimate)
-        run = chain.run(trial, changed=cand.name)
+        run = chain.run(cand.nudge(config, estimate), changed=cand.name)
         rss = _rss(run, cand.streams)
         for _ in range(steps):
-            step, _ = probe(chain, trial, run, cand, at=estimate, switch=False)
+            # Nudged from the model without the effect: a nudge adds its values to the
+            # configuration it is given, so giving it the trial would count them twice.
+            step, _ = probe(chain, config, run, cand, at=estimate, switch=False)
             if step is None:
                 break
             res.uncertainty.update(step.uncertainty)
@@ -189,7 +190,6 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
             else:
                 break
             estimate, run, rss = new, new_run, new_rss
-            trial = cand.nudge(config, estimate)
             if all(abs(scale * step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
                    for k in estimate):
                 break
