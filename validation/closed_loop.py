@@ -147,7 +147,7 @@ def run_pair(pair, seed: int) -> dict:
         value = final.get(it["effect"], it["parameters"]) if it.get("score_estimate") is None \
             else it["parameters"]
         found[it["effect"]] = value.get(key) if key else None
-    conf = [c for it in its[:1] for c in it.get("confounded_with", [])]
+    conf = [c for it in its[:1] for c in it.get("confounding", [])]
     return {"pair": f"{e1} {v1:g} + {e2} {v2:g}", "scenario": scenario, "seed": seed,
             "found": [it["effect"] for it in its], "estimates": found, "truths": truths,
             "confounded": [(c["effect"], round(c["correlation"], 2),
@@ -160,7 +160,8 @@ def run_pair(pair, seed: int) -> dict:
 def print_pairs(seeds: int) -> list[dict]:
     """The table of two-effect flights."""
     print("\n| effects left out | scenario | seed | found (in order) | both? | estimates "
-          "(truth) | confounded in iteration 1 | wind h | wind w | temperature |")
+          "(truth) | iteration 1: canonical correlation with the next candidates, and where they "
+          "separate best | wind h | wind w | temperature |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for pair in PAIRS:

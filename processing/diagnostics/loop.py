@@ -352,6 +352,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "threshold": threshold,
             "explained_fraction": res.explained_fraction,
             "confounded_with": [c for c in conf if c["correlation"] > 0.7],
+            # the next significant candidates, however far their signatures coincide
+            "confounding": conf,
             "before": before,
             "after": summarise(run),
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
