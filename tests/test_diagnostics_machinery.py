@@ -132,6 +132,10 @@ def test_loop_finds_two_effects_in_order():
     d = closed_loop(chain, ToyConfig(), toy_catalogue(), alpha=0.01)
     names = [it["effect"] for it in d["iterations"]]
     assert sorted(names) == ["lag", "scale"]
+    # the other candidate's confounding is measured on the rows both sensitivities have
+    conf = d["iterations"][0]["confounding"]
+    assert [c["effect"] for c in conf] == [names[1]]
+    assert 0.0 <= conf[0]["correlation"] <= 1.0
     est = {it["effect"]: it["parameters"] for it in d["iterations"]}
     unc = {it["effect"]: it["uncertainty"] for it in d["iterations"]}
     assert est["lag"]["ms"] == pytest.approx(80.0, abs=4 * unc["lag"]["ms"] + 1.0)

@@ -19,6 +19,7 @@ With ``z(theta) ~ z0 + G theta``:
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,9 @@ class Sensitivity:
     group: np.ndarray  # (N,) sample index for the autocorrelation of the score
     manoeuvre: np.ndarray  # (N,) manoeuvre class of each sample ("" if unknown)
     streams: list[str] = field(default_factory=list)
+    #: (N,) int64 identity of each row (stream, time to 0.1 ms, component), to compare two
+    #: candidates' sensitivities on the rows both have
+    key: np.ndarray | None = None
 
 
 @dataclass
@@ -74,7 +78,7 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
     ``refs`` defaults to the base run for every parameter.
     """
     refs = refs or [base] * len(nudged)
-    z_parts, g_parts, grp, man, used = [], [], [], [], []
+    z_parts, g_parts, grp, man, used, keys = [], [], [], [], [], []
     offset = 0
     for name in streams:
         if name not in base:
@@ -98,6 +102,9 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
         if keep.size == 0:
             continue
         k = b.values.shape[1]
+        stamp = np.round(b.time_s[keep] * 1e4).astype(np.int64)
+        code = zlib.crc32(name.encode()) % 997
+        keys.append(((code * 10**15 + stamp[:, None] * 8) + np.arange(k)[None, :]).reshape(-1))
         z_parts.append((b.values[keep] / b.std[keep]).reshape(-1))
         g_parts.append(g[keep].reshape(-1, len(eps)))
         grp.append(np.repeat(offset + np.arange(keep.size), k))
@@ -110,7 +117,7 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
         return Sensitivity(np.zeros(0), np.zeros((0, len(eps))), np.zeros(0, int),
                            np.zeros(0, object), [])
     return Sensitivity(np.concatenate(z_parts), np.concatenate(g_parts), np.concatenate(grp),
-                       np.concatenate(man), used)
+                       np.concatenate(man), used, np.concatenate(keys))
 
 
 def newey_west(u: np.ndarray, group: np.ndarray, lags: int) -> np.ndarray:
@@ -173,6 +180,10 @@ def confounding(a: Sensitivity, b: Sensitivity) -> dict:
     cannot tell them apart; the classes where it is lowest are the manoeuvres that separate
     them.
     """
+    if a.key is not None and b.key is not None:
+        _, ia, ib = np.intersect1d(a.key, b.key, return_indices=True)
+        a = Sensitivity(a.z0[ia], a.g[ia], a.group[ia], a.manoeuvre[ia], a.streams, a.key[ia])
+        b = Sensitivity(b.z0[ib], b.g[ib], b.group[ib], b.manoeuvre[ib], b.streams, b.key[ib])
     n = min(len(a.z0), len(b.z0))
     if n == 0 or len(a.z0) != len(b.z0):
         return {"correlation": float("nan"), "separating_manoeuvres": []}
