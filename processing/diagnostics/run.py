@@ -115,10 +115,12 @@ def write_html(doc: dict, folder: Path) -> Path:
                       for m in te_b)
         te = f"<p>true errors before &rarr; after:</p><ul>{te}</ul>" if te else ""
         conf = "".join(
-            f"<li>{html.escape(c['effect'])}: canonical correlation {c['correlation']:.2f}; "
-            f"separated best in {', '.join(m['manoeuvre'] for m in c['separating_manoeuvres'])}"
-            "</li>" for c in it.get("confounded_with", []))
-        conf = f"<p>confounded with:</p><ul>{conf}</ul>" if conf else ""
+            f"<li>{html.escape(c['effect'])}: " + (
+                html.escape(c["note"]) if "note" in c else
+                f"canonical correlation {c['correlation']:.2f}; separated best in "
+                f"{', '.join(m['manoeuvre'] for m in c['separating_manoeuvres'])}")
+            + "</li>" for c in it.get("confounding", []))
+        conf = f"<p>confounding with the next candidates:</p><ul>{conf}</ul>" if conf else ""
         fig = f"iteration_{k}.png"
         img = f'<img src="{fig}" width="720">' if (folder / fig).exists() else ""
         rank = _ranking(tested[k - 1]) if k - 1 < len(tested) else ""

@@ -186,7 +186,8 @@ def confounding(a: Sensitivity, b: Sensitivity) -> dict:
         b = Sensitivity(b.z0[ib], b.g[ib], b.group[ib], b.manoeuvre[ib], b.streams, b.key[ib])
     n = min(len(a.z0), len(b.z0))
     if n == 0 or len(a.z0) != len(b.z0):
-        return {"correlation": float("nan"), "separating_manoeuvres": []}
+        return {"correlation": float("nan"), "separating_manoeuvres": [],
+                "note": "no residual in common: the signatures live in different streams"}
 
     def canon(ga, gb):
         qa, _ = np.linalg.qr(ga)
