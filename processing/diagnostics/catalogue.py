@@ -195,14 +195,3 @@ def catalogue() -> list[Candidate]:
                   value_added=True),
     ]
 
-
-#: Which stages an effect's change makes stale (the rest of a run is reused).
-STAGES_AFTER = {
-    "gps_lag": NAV, "antenna_lever_arm": NAV, "accel_bias": NAV, "accel_cross_axis": NAV,
-    "gyro_bias": NAV, "gyro_cross_axis": NAV, "second_order_attitude": NAV,
-    "cycle_slips": NAV, "logger_drift": NAV,
-    "wing_flex": FLEX,
-    "probe_lever_arm": WIND, "probe_alpha_offset": WIND, "probe_beta_offset": WIND,
-    "adp_time_offset": FLEX,
-    "housing_lag": TEMP, "recovery_factor": TEMP,
-}

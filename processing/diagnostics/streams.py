@@ -113,11 +113,23 @@ def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
-def rigid_probe_accel_stream(state, std: np.ndarray | None = None,
+def rigid_probe_residual(state) -> tuple[np.ndarray, np.ndarray] | None:
+    """Times (s, at the sampling instant) and probe accelerometers minus what a rigid
+    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads."""
+    from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
+
+    if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
+        return None
+    inp = flex_inputs(state, FlexOptions())
+    r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
+    return inp.t[inp.ok], r[inp.ok]
+
+
+def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
                              name: str = "probe_accel", components: str = "xyz",
                              band_hz: tuple[float, float] | None = None
                              ) -> ResidualStream | None:
-    """Probe accelerometers minus what a rigid wing's probe would sense (Eq. 50, d = 0).
+    """A stream of the rigid-wing probe residual (``rigid_probe_residual``).
 
     Both sides are inertial: the IMU's specific force and body rates carried to the probe
     head, against the probe's own triad. So what differs is the probe's timing and position
@@ -130,13 +142,9 @@ def rigid_probe_accel_stream(state, std: np.ndarray | None = None,
     band-pass, then one sample per 0.1 s): above the band the two triads' noise dominates,
     and its derivative would inflate the sensitivity of a time shift.
     """
-    from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
-
-    if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
+    if residual is None:
         return None
-    inp = flex_inputs(state, FlexOptions())
-    r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
-    r, t = r[inp.ok], inp.t[inp.ok]
+    t, r = residual
     n = 80  # 2 s at 40 Hz
     if t.size <= 2 * n:
         return None
@@ -208,30 +216,6 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
                           meta={"std": np.asarray(std).tolist()})
 
 
-WIND_HF_WINDOW_S = 0.5
-
-
-def wind_hf_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
-                   std: np.ndarray | None = None) -> ResidualStream:
-    """The 20 Hz wind minus its 0.5 s running mean: what lies above ~2 Hz (flexure band)."""
-    good = ((wind["qc_flags"].to_numpy() & 0b111111) == 0) & np.all(
-        np.isfinite(wind[["u_ms", "v_ms", "w_ms"]].to_numpy()), axis=1)
-    w = wind[good]
-    t = w["gps_time_s"].to_numpy()
-    vals = w[["u_ms", "v_ms", "w_ms"]].to_numpy()
-    n = max(int(round(WIND_HF_WINDOW_S * 20.0)), 1)
-    kernel = np.ones(n) / n
-    smooth = np.column_stack([np.convolve(vals[:, j], kernel, mode="same") for j in range(3)])
-    r = (vals - smooth)[n:-n]
-    t = t[n:-n]
-    if std is None:
-        std = 1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0) if r.size else \
-            np.ones(3)
-    return ResidualStream("wind_hf", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
-                          manoeuvre_context(nav, t), rate_hz=20.0,
-                          meta={"std": np.asarray(std).tolist()})
-
-
 def temperature_level_stream(temp: pd.DataFrame, segments: list[dict],
                              std_c: float | None = None) -> ResidualStream | None:
     """Static temperature on constant-altitude legs minus a per-leg line in altitude.
@@ -292,12 +276,13 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
     if "flex_innovations" in res and len(res["flex_innovations"]):
         out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav,
                                                 adp_stamp_shift_s(state.config))
-    elif not state.config.models("wing_flex"):
-        pa = rigid_probe_accel_stream(state, fixed_std.get("probe_accel"))
+    rigid = rigid_probe_residual(state)
+    if "probe_accel" not in out and not state.config.models("wing_flex"):
+        pa = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_accel"))
         if pa is not None:
             out["probe_accel"] = pa
-    pr = rigid_probe_accel_stream(state, fixed_std.get("probe_rigid"), "probe_rigid", "xy",
-                                  PROBE_RIGID_BAND_HZ)
+    pr = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_rigid"), "probe_rigid",
+                                  "xy", PROBE_RIGID_BAND_HZ)
     if pr is not None:
         out["probe_rigid"] = pr
     if "wind" in state.products:
