@@ -6,7 +6,7 @@ complete; a reader sees the old complete folder or the new complete folder, neve
 
 Stages run in order on each flight (:func:`default_stages`); each takes the flight's state
 (ingested streams, configuration, the products and residual tables made so far) and adds
-to it.
+to it, and records its verdict in ``report["stages"]`` (:mod:`processing.stage_health`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from processing import stage_health
 from processing.config import AircraftConfig, load_aircraft, reference_aircraft
 from processing.ingest.flights import Flight, IngestResult, ingest
 from processing.provenance import (
@@ -30,6 +31,7 @@ from processing.provenance import (
     write_json_atomic,
     write_product,
 )
+from processing.stage_health import StageHealth
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +51,7 @@ class FlightState:
     report: dict = field(default_factory=dict)
 
 
-def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
+def default_stages() -> list[tuple[str, Callable[[FlightState, str], None]]]:
     """The chain in running order: (name, function); each function mutates a FlightState.
 
     A stage whose input is missing (no ADP stream, no navigation) records why in the report
@@ -62,7 +64,7 @@ def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
     from processing.turbulence import turbulence_stage
     from processing.wind_product import wind_stage
 
-    stages: list[tuple[str, Callable[[FlightState], None]]] = [
+    stages: list[tuple[str, Callable[[FlightState, str], None]]] = [
         ("navigation", requires(navigation_stage, None, "imu")),
         ("flexure", requires(flex_stage, "navigation", "adp_accel")),
         ("temperature", requires(temperature_stage, None, "adp")),
@@ -76,14 +78,16 @@ def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
 def requires(func, product: str | None, stream: str | None):
     """Wrap a stage so that it is skipped, with the reason, when its input is missing."""
 
-    def stage(state: FlightState) -> None:
+    def stage(state: FlightState, name: str) -> None:
         if product is not None and product not in state.products:
-            state.report.setdefault("skipped", {})[func.__name__] = f"no {product} product"
+            stage_health.skipped(state.report, name, f"no {product} product")
             return
         if stream is not None and stream not in state.flight.streams:
-            state.report.setdefault("skipped", {})[func.__name__] = f"no {stream} stream"
+            stage_health.skipped(state.report, name, f"no {stream} stream")
             return
         func(state)
+        # A stage that says nothing about itself has no checks: ok by default.
+        state.report.setdefault("stages", {}).setdefault(name, StageHealth().as_dict())
 
     stage.__name__ = func.__name__
     return stage
@@ -115,11 +119,14 @@ def run_flight(state: FlightState, progress: Progress | None = None) -> None:
         if progress:
             progress(k / max(len(stages), 1), name)
         t0 = time.perf_counter()
-        func(state)
+        func(state, name)
         timings[name] = round(time.perf_counter() - t0, 3)
+        verdict = state.report["stages"][name]
         log.info("stage done", extra={"flight": state.flight.flight_id, "stage": name,
-                                      "seconds": timings[name]})
+                                      "seconds": timings[name], "status": verdict["status"]})
     state.report["stage_seconds"] = timings
+    state.report["status"] = stage_health.worst(state.report["stages"])
+    state.report["warnings"] = stage_health.warnings(state.report["stages"])
 
 
 def write_flight(state: FlightState, out_dir: Path, meta: dict) -> FlightOutput:

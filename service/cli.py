@@ -62,7 +62,15 @@ def cmd_process(args) -> int:
     soundings = [s for path in args.sounding for s in read_sounding(path)]
     for out in process(args.input, args.out, aircraft=args.aircraft, soundings=soundings):
         print(out.folder)
+        print(stage_summary(out.report.get("stages", {})))
     return 0
+
+
+def stage_summary(stages: dict) -> str:
+    """One line per stage: ``  name  status  reason; reason``."""
+    width = max((len(n) for n in stages), default=0)
+    return "\n".join(f"  {n:<{width}}  {s['status']:<8}  {'; '.join(s['reasons'])}".rstrip()
+                     for n, s in stages.items())
 
 
 def cmd_diagnose(args) -> int:
