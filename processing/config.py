@@ -71,6 +71,9 @@ class AircraftConfig:
     imu: dict = field(default_factory=dict)
     #: lowest true airspeed at which the probe calibration holds (m/s)
     tas_min_ms: float = 30.0
+    #: [gps] phase_sign: +1 the accumulated phase grows with the range (RINEX), -1 it falls
+    #: (accumulated Doppler), "auto" found from the data (filter 2)
+    phase_sign: int | str = "auto"
     source: str = "<defaults>"
 
     def models(self, effect: str) -> bool:
@@ -152,7 +155,18 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         raise ConfigError(f"{source}: [imu] must be a table")
     cfg.imu = dict(imu)
     cfg.tas_min_ms = _number(p, "tas_min_ms", 30.0, source, "probe")
+    cfg.phase_sign = _phase_sign(data.get("gps", {}), source)
     return cfg
+
+
+def _phase_sign(gps, source: str) -> int | str:
+    """``[gps].phase_sign``: "auto" (the default), 1 or -1."""
+    if not isinstance(gps, dict):
+        raise ConfigError(f"{source}: [gps] must be a table")
+    v = gps.get("phase_sign", "auto")
+    if v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and v in (1, -1)):
+        return v
+    raise ConfigError(f"{source}: [gps].phase_sign must be \"auto\", 1 or -1, not {v!r}")
 
 
 def load_aircraft(path: str | Path) -> AircraftConfig:

@@ -8,6 +8,8 @@ pitch) and 0.3 deg (heading), correlated over minutes like a velocity-matching f
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -15,7 +17,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.ndimage import gaussian_filter1d
 
 from processing import frames
-from processing.config import reference_aircraft
+from processing.config import ConfigError, parse_aircraft, reference_aircraft
 from processing.navigation import carrier_phase as cp
 from processing.navigation import filter2 as f2
 from processing.simulation.effects import SensorConfig
@@ -343,6 +345,98 @@ def test_too_few_satellites_reports_invalid(short):
     roll, heading, _, _ = _errors_deg(fix, truth)
     ok = after & fix["valid"]
     assert _rms(roll[ok]) < 0.03
+
+
+# ------------------------------------------------------------------ phase sign
+@pytest.fixture(scope="module")
+def both_signs(short):
+    """The short flight's phase written with either sign (same draws), slips at their default
+    rate, and a prior with 0.15/0.3 deg smooth errors."""
+    truth = short[0]
+    cfg = SensorConfig.from_effects({}, 4)
+    tables = {sign: _phase_tables(simulate_sensors(truth, dataclasses.replace(
+        cfg, phase_sign=sign))) for sign in (cp.PHASE_SIGN_RINEX, cp.PHASE_SIGN_DOPPLER)}
+    return truth, tables, _prior(truth, 4)
+
+
+@pytest.fixture(scope="module")
+def sign_runs(both_signs):
+    truth, tables, prior = both_signs
+    return {sign: f2.run_filter2(p1, p2, prior, R_B, CFG) for sign, (p1, p2) in tables.items()}
+
+
+def test_phase_sign_detected_from_the_data(both_signs):
+    truth, tables, prior = both_signs
+    for sign, (p1, p2) in tables.items():
+        sd = cp.single_differences(p1, p2)
+        pri = cp.prior_at_epochs(prior, np.unique(sd["epoch_gps_time_s"]))
+        ev = cp.phase_sign_evidence(sd, pri, R_B)
+        assert ev["sign"] == sign
+        # A 0.05-cycle DD noise against >= 0.3-cycle changes: a wrong vote needs a 6-sigma
+        # error or a slip inside the 2 s, a few in a thousand; 0.97 leaves room for slips.
+        agree = ev["fraction_rinex"] if sign > 0 else 1.0 - ev["fraction_rinex"]
+        assert ev["pairs"] >= 200 and agree > 0.97
+        assert abs(ev["slope"] - sign) < 0.05  # the prediction is the range change itself
+
+
+def test_both_phase_signs_give_the_same_heading(both_signs, sign_runs):
+    truth = both_signs[0]
+    rms = {}
+    for sign, res in sign_runs.items():
+        rep = res.report["phase_sign"]
+        assert (rep["detected"], rep["used"], rep["source"]) == (sign, sign, "data")
+        assert rep["warning"] is None and res.health.status == "ok"
+        assert res.report["valid_fraction"] > 0.8
+        _, heading, _, _ = _errors_deg(res.attitude_fix, truth)
+        rms[sign] = _rms(heading)
+    # The sign only flips the phase noise seen by the filter (same draws): the heading error
+    # RMS of the two runs agrees to 0.01 deg (the issue's requirement).
+    assert abs(rms[1] - rms[-1]) < 0.01, rms
+    assert max(rms.values()) < 0.1
+
+
+def test_declared_sign_contradicted_by_the_data_warns(both_signs):
+    truth, tables, prior = both_signs
+    cfg = dataclasses.replace(CFG, phase_sign=cp.PHASE_SIGN_DOPPLER)
+    res = f2.run_filter2(*tables[cp.PHASE_SIGN_RINEX], prior, R_B, cfg)
+    rep = res.report["phase_sign"]
+    assert rep["declared"] == -1 and rep["used"] == 1
+    assert "contradicted by the data" in rep["warning"]
+    assert res.health.status == "degraded" and rep["warning"] in res.health.reasons
+    assert res.report["valid_fraction"] > 0.8  # the data's sign was used
+
+
+def test_wrong_sign_without_detection_says_why(both_signs):
+    truth, tables, prior = both_signs
+    cfg = dataclasses.replace(CFG, phase_sign=cp.PHASE_SIGN_DOPPLER)
+    opt = f2.Filter2Options(detect_phase_sign=False)
+    res = f2.run_filter2(*tables[cp.PHASE_SIGN_RINEX], prior, R_B, cfg, opt)
+    assert res.report["valid_fraction"] < 0.05  # DDs of the wrong sign fit no attitude
+    why = " ".join(res.report["why_few_fixes"])
+    assert "phase sign -1 declared, not confirmed by the data" in why
+    assert "ambiguities not" in why
+    assert res.health.status == "degraded"
+    assert res.health.checks["fix_fraction"]["why_few"] == res.report["why_few_fixes"]
+
+
+def test_three_satellites_say_why(short):
+    truth, _, p1, p2, prior = short
+    keep = p1.groupby("prn").size().sort_values().index[-3:]
+    res = f2.run_filter2(p1[p1["prn"].isin(keep)], p2[p2["prn"].isin(keep)], prior, R_B, CFG)
+    assert res.report["epochs_valid"] == 0
+    assert any(w.startswith("too few common satellites: fewer than 5 on 100%")
+               for w in res.report["why_few_fixes"])
+    assert res.health.status == "degraded"
+
+
+def test_phase_sign_config_key():
+    base = {"positions": {"gps1": [0, -9, 0], "gps2": [0, 9, 0], "probe": [0, 8, 0]}}
+    assert parse_aircraft(base).phase_sign == "auto"
+    for v in ("auto", 1, -1):
+        assert parse_aircraft({**base, "gps": {"phase_sign": v}}).phase_sign == v
+    for bad in (0, 2, "rinex", True, 1.0):
+        with pytest.raises(ConfigError, match=r"\[gps\]\.phase_sign"):
+            parse_aircraft({**base, "gps": {"phase_sign": bad}})
 
 
 # ------------------------------------------------------------------ second order (Eqs. 34-42)

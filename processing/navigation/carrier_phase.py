@@ -2,9 +2,10 @@
 
 Input: the ingested ``gps1_phase`` / ``gps2_phase`` tables (one row per epoch and satellite:
 ``epoch_gps_time_s prn phase_cycles lock_count cn0_dbhz los_n los_e los_d``).  The accumulated
-L1 phase of each board is modulo 2^24 cycles and, in the simulator's and the receivers' sign,
-falls as the range grows; per satellite and board it carries an integer from the start of its
-lock and a receiver clock term common to all satellites of that board.
+L1 phase of each board is modulo 2^24 cycles; its sign against the range is the receiver's
+(grows with the range, RINEX, or falls, accumulated Doppler: :func:`phase_sign_evidence` finds
+it from the data); per satellite and board it carries an integer from the start of its lock
+and a receiver clock term common to all satellites of that board.
 
 Steps, each vectorised over the whole flight:
 
@@ -13,8 +14,11 @@ Steps, each vectorised over the whole flight:
    arc.  A lock-counter change while the satellite stayed tracked is a *flagged* slip.
 2. :func:`single_differences` - board 2 minus board 1 per epoch and satellite:
    ``SD_j = s_j^T C_nb r_b / lambda + (clk_2 - clk_1) + (N_2j - N_1j)`` with
-   ``r_b = r_gps2 - r_gps1`` (Eqs. 15-18 with the sign the phase model gives: the antenna
-   nearer the satellite has the larger phase).  An SD arc lasts while both boards' arcs do.
+   ``r_b = r_gps2 - r_gps1`` (Eqs. 15-18 with the accumulated-Doppler sign: the antenna
+   nearer the satellite has the larger phase; :func:`to_model_sign` turns SDs of the RINEX
+   sign into it).  An SD arc lasts while both boards' arcs do.
+   :func:`phase_sign_evidence` - the receivers' phase sign, from the SDs' changes against
+   the range changes the line of sight and the prior attitude predict.
 3. :func:`detect_unflagged_slips` - slips the boards did not flag: the epoch-to-epoch change
    of each SD, minus the change predicted from the prior (filter 1) attitude, minus the
    common (clock) part of all satellites at that epoch, is geometry-free and ambiguity-free;
@@ -225,6 +229,105 @@ def detect_unflagged_slips(sd: pd.DataFrame, prior: PriorAtEpochs, baseline_body
         split[1:] = (arc[1:] != arc[:-1]) | slip[1:]
     split[0] = True
     out["sd_arc"] = (np.cumsum(split) - 1).astype(np.int64)
+    return out
+
+
+#: The receiver's sign of the accumulated phase against the range (spec/dio-dump.md):
+#: +1 grows with the range (RINEX), -1 falls (accumulated Doppler).
+PHASE_SIGN_RINEX = 1
+PHASE_SIGN_DOPPLER = -1
+#: The sign Eqs. 15-18 are written for here (the antenna nearer the satellite has the larger
+#: phase): single differences of the other sign are negated before filter 2 sees them.
+MODEL_PHASE_SIGN = PHASE_SIGN_DOPPLER
+
+
+@dataclass
+class PhaseSignOptions:
+    """How :func:`phase_sign_evidence` tests the sign (epochs, cycles, fractions)."""
+
+    lag_epochs: int = 10  # change over 2 s: ambiguity-free inside an arc, attitude-dominated
+    min_change_cycles: float = 0.3  # |predicted DD change| that counts: ~6x the DD noise
+    min_pairs: int = 30  # fewest counted changes for a verdict
+    min_agreement: float = 0.8  # fraction of changes that must agree with the winning sign
+
+
+def phase_sign_evidence(sd: pd.DataFrame, prior: PriorAtEpochs, baseline_body_m: np.ndarray,
+                        options: PhaseSignOptions | None = None) -> dict:
+    """The receivers' phase sign from the data: between-antenna phase against the range.
+
+    ``sd``: raw single differences (:func:`single_differences` of the phases as reported).
+    With sign ``k``, ``SD = k (rho_2 - rho_1) / lambda + clock + integer`` and the range
+    difference ``rho_2 - rho_1 = -s^T C_nb r_b`` follows from the line of sight and the
+    prior's (filter 1's) attitude.  Over ``lag_epochs`` inside one SD arc the integer drops
+    out; against the highest satellite of the epoch the clocks drop out; the satellites'
+    own motion is common to both antennas.  So each satellite's change of DD is ``k`` times
+    its predicted change of range difference; the prior's attitude error, slowly varying,
+    enters only through the attitude change and cannot flip it.  Changes are counted where
+    the prediction exceeds ``min_change_cycles``; a cycle slip spoils one count, not the
+    verdict.  Windows do not overlap, so the counts are independent.
+
+    Returns ``sign`` (+1, -1, or None when the data do not decide), ``pairs`` (changes
+    counted), ``fraction_rinex`` (fraction agreeing with +1), ``slope`` (median observed
+    over predicted change, about ``sign``), ``correlation`` and the options used.
+    """
+    opt = options or PhaseSignOptions()
+    out = {"sign": None, "pairs": 0, "fraction_rinex": None, "slope": None,
+           "correlation": None, "lag_s": opt.lag_epochs * GPS_EPOCH_S,
+           "min_change_cycles": opt.min_change_cycles, "min_pairs": opt.min_pairs,
+           "min_agreement": opt.min_agreement}
+    if sd.empty:
+        return out
+    t = sd["epoch_gps_time_s"].to_numpy(float)
+    idx = np.clip(np.searchsorted(prior.t, t), 0, prior.t.size - 1)
+    ang = prior.angles[idx]
+    los = sd[["los_n", "los_e", "los_d"]].to_numpy(float)
+    rows = pd.DataFrame({
+        "arc": sd["sd_arc"].to_numpy(),
+        "k": np.round(t / GPS_EPOCH_S).astype(np.int64),
+        "obs": sd["sd_cycles"].to_numpy(float),
+        # (rho_2 - rho_1) / lambda up to a constant
+        "pred": -geometric_cycles(los, ang[:, 0], ang[:, 1], ang[:, 2], baseline_body_m),
+        "el": sd["elevation_rad"].to_numpy(float),
+    })
+    rows = rows[prior.covered[idx]]
+    start = rows[rows["k"] % opt.lag_epochs == 0]
+    end = start[["arc", "k", "obs", "pred"]].assign(k=start["k"] - opt.lag_epochs)
+    ch = start.merge(end, on=["arc", "k"], suffixes=("", "_end"))
+    if ch.empty:
+        return out
+    ch["d_obs"] = ch["obs_end"] - ch["obs"]
+    ch["d_pred"] = ch["pred_end"] - ch["pred"]
+    ref = ch.loc[ch.groupby("k")["el"].idxmax(), ["k", "arc", "d_obs", "d_pred"]]
+    ch = ch.merge(ref, on="k", suffixes=("", "_ref"))
+    ch = ch[ch["arc"] != ch["arc_ref"]]
+    o = (ch["d_obs"] - ch["d_obs_ref"]).to_numpy()
+    p = (ch["d_pred"] - ch["d_pred_ref"]).to_numpy()
+    sel = np.abs(p) >= opt.min_change_cycles
+    o, p = o[sel], p[sel]
+    out["pairs"] = int(o.size)
+    if o.size < 2:
+        return out
+    frac = float(np.mean(np.sign(o) == np.sign(p)))
+    out["fraction_rinex"] = frac
+    out["slope"] = float(np.median(o / p))
+    out["correlation"] = float(np.corrcoef(o, p)[0, 1])
+    if o.size >= opt.min_pairs and max(frac, 1.0 - frac) >= opt.min_agreement:
+        out["sign"] = PHASE_SIGN_RINEX if frac > 0.5 else PHASE_SIGN_DOPPLER
+    return out
+
+
+def to_model_sign(sd: pd.DataFrame, sign: int) -> pd.DataFrame:
+    """Single differences of phases of ``sign`` in the model's sign (:data:`MODEL_PHASE_SIGN`).
+
+    Negating both boards' phases negates the SD, its integers and the clock difference: the
+    integers stay integers and the clocks stay common, so nothing else changes.
+    """
+    if sign not in (PHASE_SIGN_RINEX, PHASE_SIGN_DOPPLER):
+        raise ValueError(f"phase sign must be +1 or -1, not {sign!r}")
+    if sign == MODEL_PHASE_SIGN:
+        return sd
+    out = sd.copy()
+    out["sd_cycles"] = -out["sd_cycles"]
     return out
 
 

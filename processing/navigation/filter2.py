@@ -39,14 +39,19 @@ The epoch loop is compiled by numba; with ``NUMBA_DISABLE_JIT=1`` it runs as Pyt
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 from numba import njit
+from scipy import stats
 
 from processing import frames
 from processing.navigation import carrier_phase as cp
+from processing.stage_health import StageHealth
+
+log = logging.getLogger(__name__)
 
 STATE_NAMES = {0: "unresolved", 1: "float", 2: "fixed", 3: "coast", 4: "reinit"}
 _COUNTERS = ("reinitialisations", "searches", "searches_accepted", "fixes_verified",
@@ -95,6 +100,20 @@ class Filter2Options:
     coast_max_epochs: int = 5
     max_gap_s: float = 1.0
     slip_threshold_cycles: float = 0.4
+    #: Find the receivers' phase sign from the data (False: the declared sign, or the
+    #: model's, -1, when "auto"); a declared sign the data contradict is overruled.
+    detect_phase_sign: bool = True
+    phase_sign_test: cp.PhaseSignOptions = field(default_factory=cp.PhaseSignOptions)
+    #: Health: the fewest valid fixes per epoch, and the windowed DD NIS (epochs per
+    #: window, chi-square tail probability of the band, most windows allowed above it).
+    min_fix_fraction: float = 0.5
+    nis_window_epochs: int = 150
+    nis_band_p: float = 1e-3
+    nis_max_fraction_above: float = 0.1
+    #: The band's upper edge is multiplied by this before a window counts as inconsistent:
+    #: unmodelled wing motion in turbulence raises the mean NIS per DD to 2-3 with sound
+    #: fixes, while one wrong integer among ~9 DDs of 0.05 cycle raises it to ~40.
+    nis_tolerance: float = 3.0
 
     @property
     def interval(self) -> bool:
@@ -136,6 +155,7 @@ class Filter2Result:
     innovations: pd.DataFrame
     report: dict = field(default_factory=dict)
     single_differences: pd.DataFrame | None = None
+    health: StageHealth = field(default_factory=StageHealth)
 
 
 # ------------------------------------------------------------------ model (compiled pieces)
@@ -712,6 +732,8 @@ def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
                            angle_std=pri.angle_std[keep], covered=pri.covered[keep])
     sd = cp.single_differences(phase1, phase2)
     sd = sd[np.isin(sd["epoch_gps_time_s"].to_numpy(float), epochs)].reset_index(drop=True)
+    sign = resolve_phase_sign(sd, pri, r_b, getattr(config, "phase_sign", "auto"), opt)
+    sd = cp.to_model_sign(sd, sign["used"])
     if opt.detect_unflagged:
         sd = cp.detect_unflagged_slips(sd, pri, r_b, opt.slip_threshold_cycles)
     arrays = cp.epoch_arrays(sd, epochs)
@@ -725,8 +747,149 @@ def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
     fix = _attitude_table(epochs, pri, out)
     innov = _innovation_table(epochs, arrays.prn, out)
     report = _report(sd, fix, out[-1], opt)
+    report["phase_sign"] = sign
+    health = assess_health(report, arrays, out, opt)
+    report["why_few_fixes"] = health.checks["fix_fraction"]["why_few"]
     return Filter2Result(attitude_fix=fix, innovations=innov, report=report,
-                         single_differences=sd)
+                         single_differences=sd, health=health)
+
+
+def _sign_text(ev: dict) -> str:
+    frac = ev["fraction_rinex"]
+    if frac is None:
+        return f"{ev['pairs']} changes of at least {ev['min_change_cycles']} cycle"
+    agree = max(frac, 1.0 - frac)
+    return (f"{agree:.1%} of {ev['pairs']} {ev['lag_s']:g}-s phase changes agree with "
+            f"{'+1' if frac > 0.5 else '-1'}, slope {ev['slope']:+.3f}")
+
+
+def resolve_phase_sign(sd: pd.DataFrame, pri: cp.PriorAtEpochs, r_b: np.ndarray, declared,
+                       opt: Filter2Options) -> dict:
+    """The phase sign filter 2 uses, with its evidence (``report["phase_sign"]``).
+
+    The data's sign (:func:`carrier_phase.phase_sign_evidence`) when they decide; else the
+    declared ``[gps] phase_sign``; else (``"auto"``) the model's, -1.  A declared sign the
+    data contradict gives a ``warning`` and the data's sign is used.
+    """
+    if declared not in ("auto", cp.PHASE_SIGN_RINEX, cp.PHASE_SIGN_DOPPLER):
+        raise ValueError(f"phase_sign must be 'auto', 1 or -1, not {declared!r}")
+    ev = cp.phase_sign_evidence(sd, pri, r_b, opt.phase_sign_test) \
+        if opt.detect_phase_sign else None
+    detected = ev["sign"] if ev else None
+    out = {"declared": declared, "detected": detected, "used": None, "source": None,
+           "warning": None, "evidence": ev}
+    if detected is not None:
+        out["used"], out["source"] = detected, "data"
+        if declared != "auto" and declared != detected:
+            out["warning"] = (f"declared [gps] phase_sign = {declared:+d} is contradicted by "
+                              f"the data ({_sign_text(ev)}); {detected:+d} used")
+            log.warning("phase sign contradicts the declaration",
+                        extra={"declared": declared, "detected": detected,
+                               "pairs": ev["pairs"], "fraction_rinex": ev["fraction_rinex"]})
+    elif declared != "auto":
+        out["used"], out["source"] = declared, "declared"
+    else:
+        out["used"], out["source"] = cp.MODEL_PHASE_SIGN, "assumed"
+    log.info("phase sign", extra={k: out[k] for k in ("declared", "detected", "used",
+                                                      "source")})
+    return out
+
+
+def windowed_dd_nis(nis: np.ndarray, n_dd: np.ndarray, window: int, p_band: float,
+                    tolerance: float = 1.0) -> dict:
+    """Windowed NIS of the DDs against its chi-square band (the DD count varies per epoch).
+
+    ``nis``/``n_dd``: per epoch, NaN/0 where no DDs were used.  Each window of ``window``
+    such epochs has sum(NIS) ~ chi2(sum(n_dd)) for a consistent filter; the band holds
+    ``1 - p_band`` of it.  Returns the fraction of windows above/below it, above
+    ``tolerance`` times its upper edge, and the mean NIS per DD (median and worst window).
+    """
+    sel = np.isfinite(nis) & (n_dd > 0)
+    nis, dof = nis[sel], n_dd[sel].astype(float)
+    n_win = nis.size // window
+    out = {"windows": int(n_win), "window_epochs": window, "p_band": p_band}
+    if n_win == 0:
+        return out
+    s = nis[: n_win * window].reshape(n_win, window).sum(axis=1)
+    d = dof[: n_win * window].reshape(n_win, window).sum(axis=1)
+    mean = s / d
+    hi = stats.chi2.isf(p_band / 2, d)
+    out.update({"fraction_above": float(np.mean(s > hi)),
+                "tolerance": tolerance,
+                "fraction_above_tolerated": float(np.mean(s > tolerance * hi)),
+                "fraction_below": float(np.mean(s < stats.chi2.ppf(p_band / 2, d))),
+                "median_mean_per_dd": float(np.median(mean)),
+                "worst_mean_per_dd": float(mean.max())})
+    return out
+
+
+def assess_health(report: dict, arrays: cp.EpochArrays, out, opt: Filter2Options
+                  ) -> StageHealth:
+    """Filter 2's verdict: ``degraded`` when the data contradict the declared phase sign,
+    fixes are too few (with why) or the fixed DDs' NIS leaves its chi-square band."""
+    health = StageHealth()
+    n, frac = report["epochs"], report["valid_fraction"]
+    common = np.isfinite(arrays.sd).sum(axis=1) if n else np.zeros(0, dtype=int)
+    nis, used, valid = out[10], out[9], out[4]
+    health.checks.update({
+        "fix_fraction": {"value": frac, "min": opt.min_fix_fraction, "epochs": n,
+                         "epochs_valid": report["epochs_valid"]},
+        "common_satellites": {
+            "median": float(np.median(common)) if n else 0.0,
+            "fraction_below_min_sats": float(np.mean(common < opt.min_sats)) if n else 1.0,
+            "fraction_below_search": float(np.mean(common < opt.min_sats_search))
+            if n else 1.0,
+            "min_sats": opt.min_sats, "min_sats_search": opt.min_sats_search},
+        "phase_sign": {k: report["phase_sign"][k] for k in ("declared", "detected", "used",
+                                                            "source")},
+        "nis": windowed_dd_nis(np.where(valid, nis, np.nan), used.sum(axis=1),
+                               opt.nis_window_epochs, opt.nis_band_p, opt.nis_tolerance),
+    })
+    if report["phase_sign"]["warning"]:
+        health.degrade(report["phase_sign"]["warning"])
+    why = _why_few_fixes(report, health.checks, opt) if frac < opt.min_fix_fraction else []
+    health.checks["fix_fraction"]["why_few"] = why
+    if why:
+        health.degrade(f"attitude fixes on {frac:.0%} of {n} epochs (fewer than "
+                       f"{opt.min_fix_fraction:.0%}): {'; '.join(why)}")
+    nis_check = health.checks["nis"]
+    above = nis_check.get("fraction_above_tolerated", 0.0)
+    if nis_check["windows"] and above > opt.nis_max_fraction_above:
+        health.degrade(f"DD innovations more than {opt.nis_tolerance:g} times their chi-square "
+                       f"band in {above:.0%} of {nis_check['windows']} windows of "
+                       f"{opt.nis_window_epochs} epochs (mean NIS per DD "
+                       f"{nis_check['median_mean_per_dd']:.2f}, median)")
+    return health
+
+
+def _why_few_fixes(report: dict, checks: dict, opt: Filter2Options) -> list[str]:
+    """The causes of few fixes the run's counters and checks show, most basic first."""
+    why = []
+    sats = checks["common_satellites"]
+    sign = report["phase_sign"]
+    if report["epochs"] == 0 or sats["median"] == 0:
+        why.append("no satellite tracked by both boards (no common lock)")
+    if sign["source"] != "data":
+        ev = sign["evidence"]
+        detail = _sign_text(ev) if ev else "detection switched off"
+        why.append(f"phase sign {sign['used']:+d} {sign['source']}, not confirmed by the data "
+                   f"({detail})")
+    if sats["fraction_below_search"] > 0.5:
+        why.append(f"too few common satellites: fewer than {opt.min_sats_search} on "
+                   f"{sats['fraction_below_search']:.0%} of epochs")
+    if report["searches"] and not report["searches_accepted"]:
+        why.append(f"ambiguities not resolved: none of {report['searches']} searches passed "
+                   "the ratio and chi-square tests")
+    if report["searches_accepted"] and not report["fixes_verified"]:
+        why.append(f"ambiguities not verified: {report['verification_failures']} of "
+                   f"{report['searches_accepted']} accepted searches failed verification")
+    if report["reinit_too_few_satellites"]:
+        why.append(f"fixes lost for too few satellites {report['reinit_too_few_satellites']} "
+                   "times")
+    if report["reinit_majority_outliers"]:
+        why.append(f"fixes lost to outliers on most DDs {report['reinit_majority_outliers']} "
+                   "times")
+    return why or ["no single cause in the counters"]
 
 
 def _measurement_std(angle_std: np.ndarray, opt: Filter2Options) -> np.ndarray:

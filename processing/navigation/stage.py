@@ -6,6 +6,7 @@ Order (design brief, "The chain"):
 2. filter 2 on the carrier phase, with pass 1's 5 Hz attitude and covariances as its prior
    (skipped, with a note in the report, when its module or the phase streams are missing,
    or when ``state.products['attitude_fix']`` is already there, which is then used as is);
+   its verdict (phase sign, fix count, NIS) goes to ``report['stages']['filter2']``;
 3. filter 1 again with the valid fixes as roll and heading measurements (pass 2:
    "fine-tune filter 1 in steady flight");
 4. the RTS smoother over the last pass.
@@ -25,6 +26,7 @@ import logging
 
 import numpy as np
 
+from processing import stage_health
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
 from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
@@ -77,8 +79,10 @@ def run_navigation(state, options: Filter1Options | None = None,
         f2, why = _filter2(state, pass1)
         if f2 is None:
             notes["filter2"] = why
+            stage_health.skipped(state.report, "filter2", why)
             final = pass1
         else:
+            stage_health.record(state.report, "filter2", f2.health)
             fixes = f2.attitude_fix
             state.products["attitude_fix"] = fixes
             if getattr(f2, "innovations", None) is not None:

@@ -229,6 +229,9 @@ class SensorConfig:
     gps_serial_delay_s: float = 0.022
     gps_processing_delay_max_s: float = 0.100
     phase_noise_m: float = 0.0
+    #: the boards' phase sign: -1 falls as the range grows (accumulated Doppler), +1 grows
+    #: with it (RINEX); spec/dio-dump.md
+    phase_sign: int = -1
     cycle_slip_rate_per_min: float = 0.0
     elevation_mask_deg: float = 10.0
     wing_mask_deg: float = 5.0

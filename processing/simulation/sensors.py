@@ -14,7 +14,8 @@ Models (equation numbers from Foster & Chan 2012; frames per ``processing.frames
   ``v + C_nb (w_nb x (r + d n) + d' n)`` with the TRUE antenna position and the flexure along
   the wing normal n (Eqs. 30, 45), taken at ``epoch - lag(t)``; antenna position with
   correlated metre-level errors; per-satellite accumulated carrier phase from the exact range
-  to each antenna, a per-board clock, an integer ambiguity per lock, wing masking and
+  to each antenna (falling as the range grows, or growing with ``SensorConfig.phase_sign =
+  +1``), a per-board clock, an integer ambiguity per lock, wing masking and
   undetected slips.  Frames arrive 22 ms + U(0, 100) ms after the epoch.  The lag is one
   series shared by both boards (same receiver and firmware) and applies to the velocity only:
   the position is that of the epoch (the paper's lag is the velocity's, section 3.2).
@@ -482,13 +483,16 @@ def _board_phase(cfg, board, geo: _EpochGeometry, n_b, offset, rng) -> dict:
     slip_total = np.cumsum(jumps, axis=0)
     clock = _clock_cycles(cfg, board, geo.te)
     lam = frames.L1_WAVELENGTH_M
+    if cfg.phase_sign not in (1, -1):
+        raise ValueError(f"SensorConfig.phase_sign must be +1 or -1, not {cfg.phase_sign!r}")
+    geometric = cfg.phase_sign * rho / lam
     noise = rng.standard_normal(rho.shape) * cfg.phase_noise_m / lam
-    total = -rho / lam + clock[:, None] + ambiguity + slip_total + noise
+    total = geometric + clock[:, None] + ambiguity + slip_total + noise
     cn0 = 37.0 + 11.0 * np.sin(wing_el) + 0.7 * rng.standard_normal(wing_el.shape)
     return {
         "tracked": tracked,
         "wing_el": wing_el,
-        "geometric": -rho / lam,
+        "geometric": geometric,
         "start": start,
         "lock_count": lock_count,
         "ambiguity": ambiguity,
