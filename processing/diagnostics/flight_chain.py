@@ -41,7 +41,7 @@ def _key(cfg, part: str) -> str:
     """The configuration a stage depends on, as a cache key."""
     model = cfg.model
     nav = {"model": {k: model.get(k) for k in NAV_EFFECTS}, "gps1": cfg.gps1_m,
-           "gps2": cfg.gps2_m}
+           "gps2": cfg.gps2_m, "phase_sign": cfg.phase_sign}
     if part == NAV:
         return json.dumps(_jsonable(nav), default=str)
     # The probe accelerometers share the air data's clock: their delay moves them too.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -91,8 +91,11 @@ def _sounding(truth, out: Path, flight_id: str) -> Path | None:
 
 def simulate(scenario: str, seed: int, out_dir: str | Path, effects: dict | None = None,
              undeclared: list[str] | None = None, bus: BusOptions | None = None,
-             start_gps_time_s: float | None = None) -> dict:
-    """Simulate one flight into ``out_dir`` (see module docstring); returns a summary."""
+             start_gps_time_s: float | None = None, phase_sign: int = -1) -> dict:
+    """Simulate one flight into ``out_dir`` (see module docstring); returns a summary.
+
+    ``phase_sign``: the GPS boards' carrier-phase sign (``SensorConfig.phase_sign``).
+    """
     out = Path(out_dir)
     effects = dict(effects or {})
     undeclared = set(undeclared or [])
@@ -103,7 +106,7 @@ def simulate(scenario: str, seed: int, out_dir: str | Path, effects: dict | None
         truth = make_truth(scenario, seed, start_gps_time_s=start_gps_time_s)
     except KeyError as exc:
         raise SimulationError(f"unknown scenario {scenario!r}") from exc
-    cfg = SensorConfig.from_effects(effects, seed)
+    cfg = replace(SensorConfig.from_effects(effects, seed), phase_sign=phase_sign)
     streams = simulate_sensors(truth, cfg)
     options = bus or BusOptions(seed=seed, logger_drift_ppm=cfg.logger_drift_ppm)
     drive = out / "drive"
