@@ -347,6 +347,39 @@ def test_too_few_satellites_reports_invalid(short):
     assert _rms(roll[ok]) < 0.03
 
 
+# ------------------------------------------------------------------ rate measurements
+def _with_corrections(prior, seed=0, step_deg=(0.03, 0.0, 0.08), keep=0.97):
+    """The prior's attitude with filter-1-like corrections at the 5 Hz epochs: AR(1) jumps
+    (0.03 deg roll, 0.08 deg heading per update, ~0.3 deg standing heading error) that its
+    body rates, the gyros, do not contain."""
+    out = prior.copy()
+    t = out["gps_time_s"].to_numpy()
+    k = np.floor((t - t[0]) / 0.2).astype(int)
+    rng = np.random.default_rng(seed)
+    for c, s in zip(("roll_rad", "pitch_rad", "heading_rad"), step_deg, strict=True):
+        e = np.zeros(k.max() + 1)
+        w = rng.standard_normal(e.size) * s * DEG
+        for i in range(1, e.size):
+            e[i] = keep * e[i - 1] + w[i]
+        out[c] = out[c] + e[k]
+        std = c.replace("_rad", "_std_rad")
+        out[std] = np.hypot(out[std], s * DEG / np.sqrt(1.0 - keep**2))
+    return out
+
+
+def test_gyro_rates_ignore_the_priors_corrections(short):
+    """Filter 1's updates move its attitude without a rotation: the attitude change between
+    epochs is no rate measurement (it drags filter 2 off its integers); the gyros are."""
+    truth, _, p1, p2, prior = short
+    res = f2.run_filter2(p1, p2, _with_corrections(prior), R_B, CFG)
+    roll, _, heading_gp, _ = _errors_deg(res.attitude_fix, truth)
+    v = res.attitude_fix["valid"].to_numpy()
+    assert v.mean() > 0.95 and res.health.status == "ok"
+    # As with a smooth prior (test_fix_accuracy_level_and_turn): a wrong integer would be
+    # >= 0.3 deg.  Heading given the true pitch: the prior's pitch error is not the DDs'.
+    assert _rms(roll[v]) < 0.03 and _rms(heading_gp[v]) < 0.03
+
+
 # ------------------------------------------------------------------ phase sign
 @pytest.fixture(scope="module")
 def both_signs(short):

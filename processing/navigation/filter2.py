@@ -10,12 +10,18 @@ Measurements at each epoch (the paper: "attitude angles and attitude rates and t
 the latest GPS carrier-phase differences"), stacked in one update:
 
 * the prior's (filter 1's) Euler angles, with its standard deviations;
-* the Euler rates from the prior's body rates w_nb;
+* the Euler rates from filter 1's body rates w_nb (by default their mean over the coming
+  interval, integrated from its 40 Hz gyro rates; never its attitude change, which carries
+  its own corrections);
 * the double differences against a reference satellite k (Eqs. 15-18)::
 
       DD_jk = (1 + eps) (s_j - s_k)^T C_nb(phi, theta, psi) r_b / lambda + (b_j - b_k)
 
   with ``r_b = r_gps2 - r_gps1`` and SD noise common to the reference (full DD covariance).
+
+Phase sign: the receivers' (``[gps] phase_sign``, found from the data by
+:func:`carrier_phase.phase_sign_evidence`); single differences of the RINEX sign are negated
+into the model's.  The run's verdict (:func:`assess_health`) goes with its report.
 
 Ambiguities: one integer ``b_j`` per satellite and SD arc, defined up to one common datum,
 so a change of reference satellite needs no transformation.  At (re)initialisation they are
@@ -45,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from numba import njit
-from scipy import stats
+from scipy import integrate, stats
 
 from processing import frames
 from processing.navigation import carrier_phase as cp
@@ -53,6 +59,7 @@ from processing.stage_health import StageHealth
 
 log = logging.getLogger(__name__)
 
+RATE_SOURCES = ("gyro", "interval", "epoch")
 STATE_NAMES = {0: "unresolved", 1: "float", 2: "fixed", 3: "coast", 4: "reinit"}
 _COUNTERS = ("reinitialisations", "searches", "searches_accepted", "fixes_verified",
              "verification_failures", "ambiguities_rounded", "innovation_slips",
@@ -68,17 +75,22 @@ class Filter2Options:
     second_order: bool | None = None  # None: config.models("second_order_attitude")
     detect_unflagged: bool | None = None  # None: config.models("cycle_slips")
     estimate_baseline_scale: bool = True
-    #: "interval": the rate measurement at epoch n is the mean Euler rate over (t_n, t_n+1]
-    #: from the prior's attitude (the 40 Hz IMU integrated; a post-processor may look
-    #: ahead); "epoch": the IMU rate at t_n, as in the paper.
-    rate_source: str = "interval"
+    #: The rate measurement at epoch n.  "gyro": the mean Euler rate over (t_n, t_n+1] from
+    #: the body rates of ``run_filter2``'s ``rates`` table (filter 1's 40 Hz gyro rates,
+    #: integrated; a post-processor may look ahead);
+    #: "interval": the same mean from the prior's attitude change, which also carries
+    #: filter 1's own corrections at its updates (tenths of a degree while it converges),
+    #: so it suits only a prior without them; "epoch": the IMU rate at t_n, as in the paper.
+    rate_source: str = "gyro"
     accel_psd: float = (2.0 * _DEG) ** 2  # rad^2/s^3, white angular acceleration (Eqs. 19-24)
     jerk_psd: float = (30.0 * _DEG) ** 2  # rad^2/s^5, white angular jerk (Eqs. 34-42)
-    increment_sigma_rad: float = 0.003 * _DEG  # interval mode: error of one 200 ms increment
+    #: error of one 200 ms increment (mean-rate modes); None: 0.01 deg (gyro: its noise and
+    #: bias-correction error over 200 ms), 0.003 deg (interval)
+    increment_sigma_rad: float | None = None
     rate_walk_psd: float = (10.0 * _DEG) ** 2  # interval mode: rad^2/s^3, mean-rate changes
     accel_walk_psd: float = (50.0 * _DEG) ** 2  # interval mode, second order: rad^2/s^5
     scale_psd: float = (2e-4) ** 2  # 1/s, baseline scale random walk
-    rate_sigma_rads: float | None = None  # None: 0.02 deg/s (interval), 0.05 deg/s (epoch)
+    rate_sigma_rads: float | None = None  # None: 0.02 deg/s (gyro, interval), 0.05 (epoch)
     #: The prior's roll and heading errors are correlated over minutes, not white at 5 Hz:
     #: as a measurement their standard deviation is multiplied by this, so the DDs decide
     #: roll and heading and filter 1's errors do not leak back into its own measurement.
@@ -117,9 +129,16 @@ class Filter2Options:
 
     @property
     def interval(self) -> bool:
-        if self.rate_source not in ("interval", "epoch"):
-            raise ValueError(f"rate_source must be 'interval' or 'epoch', not {self.rate_source!r}")
-        return self.rate_source == "interval"
+        """Whether the rate measurement is a mean over the coming interval."""
+        if self.rate_source not in RATE_SOURCES:
+            raise ValueError(f"rate_source must be one of {', '.join(RATE_SOURCES)}, not "
+                             f"{self.rate_source!r}")
+        return self.rate_source != "epoch"
+
+    def increment_sigma(self) -> float:
+        if self.increment_sigma_rad is not None:
+            return self.increment_sigma_rad
+        return (0.01 if self.rate_source == "gyro" else 0.003) * _DEG
 
     def rate_sigma(self) -> float:
         if self.rate_sigma_rads is not None:
@@ -130,7 +149,7 @@ class Filter2Options:
         """(mode, q, angle variance per step, q_rate, q_scale) for :func:`_process_noise`."""
         if self.interval:
             q = self.accel_walk_psd
-            return np.array([1.0, q, self.increment_sigma_rad**2, self.rate_walk_psd,
+            return np.array([1.0, q, self.increment_sigma() ** 2, self.rate_walk_psd,
                              self.scale_psd])
         q = self.jerk_psd if second_order else self.accel_psd
         return np.array([0.0, q, 0.0, 0.0, self.scale_psd])
@@ -713,14 +732,17 @@ def _epoch_grid(phase1: pd.DataFrame, phase2: pd.DataFrame) -> np.ndarray:
 
 def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
                 baseline_body_m: np.ndarray, config=None,
-                options: Filter2Options | None = None) -> Filter2Result:
+                options: Filter2Options | None = None,
+                rates: pd.DataFrame | None = None) -> Filter2Result:
     """Filter 2 over a flight (module docstring).
 
     ``phase1``/``phase2``: ingested ``gps1_phase``/``gps2_phase`` tables; ``prior``: filter
     1's attitude (``gps_time_s roll_rad pitch_rad heading_rad p_rads q_rads r_rads`` with
     optional ``*_std_rad``; 0.2 deg where absent) at any rate; ``baseline_body_m``: gps2 minus
     gps1 antenna position, body axes (m); ``config``: an AircraftConfig (its ``[model]``
-    switches ``second_order_attitude`` and ``cycle_slips``) or None.
+    switches ``second_order_attitude`` and ``cycle_slips``, and ``phase_sign``) or None;
+    ``rates``: body rates ``gps_time_s roll_rad pitch_rad p_rads q_rads r_rads`` at any rate
+    (filter 1's 40 Hz table) for the "gyro" rate measurements; None: the prior's.
     """
     opt = _options_for(config, options)
     r_b = np.asarray(baseline_body_m, dtype=float).reshape(3)
@@ -737,7 +759,8 @@ def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
     if opt.detect_unflagged:
         sd = cp.detect_unflagged_slips(sd, pri, r_b, opt.slip_threshold_cycles)
     arrays = cp.epoch_arrays(sd, epochs)
-    rates, lead = rate_measurements(pri, opt.interval, opt.max_gap_s)
+    rates, lead = rate_measurements(pri, opt.rate_source if opt.interval else "epoch",
+                                    opt.max_gap_s, prior if rates is None else rates)
     out = _run(epochs, arrays.sd, arrays.arc, arrays.los, arrays.elevation,
                np.ascontiguousarray(pri.angles), np.ascontiguousarray(rates), lead,
                np.ascontiguousarray(pri.angle_std), _measurement_std(pri.angle_std, opt), r_b,
@@ -898,24 +921,55 @@ def _measurement_std(angle_std: np.ndarray, opt: Filter2Options) -> np.ndarray:
     return out
 
 
-def rate_measurements(pri: cp.PriorAtEpochs, interval: bool, max_gap_s: float):
+def rate_measurements(pri: cp.PriorAtEpochs, source: str, max_gap_s: float,
+                      rates_table: pd.DataFrame | None = None):
     """Euler-rate measurements (rad/s) and their lead (s) at the epochs.
 
-    Interval: the prior's attitude change to the next epoch over the interval, so the
-    angular motion inside the 200 ms (gusts, roll-in) is the IMU's, not a model's; where
-    the next epoch is missing or far, the rate at the epoch.  Epoch: the rate at the epoch.
+    ``source`` (:attr:`Filter2Options.rate_source`): "gyro", the mean over the interval to
+    the next epoch of the Euler rates from ``rates_table``'s body rates
+    (:func:`gyro_interval_rates`); "interval", the prior's attitude change to the next
+    epoch over the interval; for both, where the next epoch is missing or far, the rate at
+    the epoch.  "epoch": the rate at the epoch.
     """
     rates = cp.euler_rates(pri.angles, pri.body_rates)
     lead = np.zeros(pri.t.size)
-    if not interval or pri.t.size < 2:
+    if source == "epoch" or pri.t.size < 2:
         return rates, lead
     dt = np.diff(pri.t)
     ok = dt <= max_gap_s
-    d_ang = np.diff(pri.angles, axis=0)
-    d_ang[:, 2] = frames.wrap_pi(d_ang[:, 2])
-    rates[:-1][ok] = d_ang[ok] / dt[ok, None]
+    if source == "gyro":
+        if rates_table is None:
+            raise ValueError("gyro rate measurements need a table of body rates")
+        mean, covered = gyro_interval_rates(rates_table, pri.t)
+        ok &= covered
+    else:
+        d_ang = np.diff(pri.angles, axis=0)
+        d_ang[:, 2] = frames.wrap_pi(d_ang[:, 2])
+        mean = d_ang / dt[:, None]
+    rates[:-1][ok] = mean[ok]
     lead[:-1][ok] = 0.5 * dt[ok]
     return rates, lead
+
+
+_RATE_COLUMNS = ("gps_time_s", "roll_rad", "pitch_rad", "p_rads", "q_rads", "r_rads")
+
+
+def gyro_interval_rates(table: pd.DataFrame, epochs: np.ndarray):
+    """Mean Euler rates (rad/s) over each interval (t_n, t_n+1] of ``epochs``: the trapezoid
+    integral of the Euler rates from the table's body rates (any rate; 40 Hz integrates the
+    IMU), and whether the table spans the interval.  Returns ((T-1, 3), (T-1,))."""
+    missing = [c for c in _RATE_COLUMNS if c not in table]
+    if missing:
+        raise ValueError(f"filter 2's rate table lacks column(s) {', '.join(missing)}")
+    tab = table.sort_values("gps_time_s", kind="stable")
+    t = tab["gps_time_s"].to_numpy(float)
+    ang = np.column_stack([tab["roll_rad"].to_numpy(float), tab["pitch_rad"].to_numpy(float),
+                           np.zeros(t.size)])
+    w = tab[["p_rads", "q_rads", "r_rads"]].to_numpy(float)
+    integral = integrate.cumulative_trapezoid(cp.euler_rates(ang, w), t, axis=0, initial=0)
+    at = np.column_stack([np.interp(epochs, t, integral[:, a]) for a in range(3)])
+    covered = (epochs[:-1] >= t[0]) & (epochs[1:] <= t[-1])
+    return np.diff(at, axis=0) / np.diff(epochs)[:, None], covered
 
 
 def _attitude_table(epochs, pri: cp.PriorAtEpochs, out) -> pd.DataFrame:

@@ -56,7 +56,7 @@ def _filter2(state, pass1: Filter1Result):
         return None, "no carrier-phase streams for both boards; filter 2 skipped"
     cfg = state.config
     baseline = np.asarray(cfg.gps2_m, float) - np.asarray(cfg.gps1_m, float)
-    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg)
+    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg, rates=pass1.table)
     return res, None
 
 
