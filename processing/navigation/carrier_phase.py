@@ -264,7 +264,8 @@ def phase_sign_evidence(sd: pd.DataFrame, prior: PriorAtEpochs, baseline_body_m:
     its predicted change of range difference; the prior's attitude error, slowly varying,
     enters only through the attitude change and cannot flip it.  Changes are counted where
     the prediction exceeds ``min_change_cycles``; a cycle slip spoils one count, not the
-    verdict.  Windows do not overlap, so the counts are independent.
+    verdict.  The windows follow one another without overlap (adjacent ones share an end
+    epoch), so the counts are close to independent.
 
     Returns ``sign`` (+1, -1, or None when the data do not decide), ``pairs`` (changes
     counted), ``fraction_rinex`` (fraction agreeing with +1), ``slope`` (median observed
