@@ -54,6 +54,14 @@ class TemperatureConfig:
 
 
 @dataclass
+class WingConfig:
+    """The wing that carries the probe ([wing] table; reference J4100 defaults)."""
+
+    dihedral_deg: float = 6.5  # the starboard wing rises outboard by this much
+    semi_span_m: float = 9.1  # root to tip; sets the tip roll per metre of bending
+
+
+@dataclass
 class AircraftConfig:
     """Everything a processing run needs to know about the installation."""
 
@@ -63,6 +71,7 @@ class AircraftConfig:
     probe_m: np.ndarray = field(default_factory=lambda: np.array([-2.6, 8.4, 0.4]))
     probe: ProbeConfig = field(default_factory=ProbeConfig)
     temperature: TemperatureConfig = field(default_factory=TemperatureConfig)
+    wing: WingConfig = field(default_factory=WingConfig)
     model: dict = field(default_factory=dict)
     gps_min_latency_ms: float = 22.0
     dbc: str | None = None
@@ -135,6 +144,13 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         lambda_e=_number(t, "lambda_e", None, source, "temperature"),
         alpha_housing=_number(t, "alpha_housing", None, source, "temperature"),
     )
+    w = data.get("wing", {})
+    cfg.wing = WingConfig(**{k: _number(w, k, getattr(cfg.wing, k), source, "wing")
+                             for k in ("dihedral_deg", "semi_span_m")})
+    if not (0.5 <= cfg.wing.semi_span_m <= 40.0) or abs(cfg.wing.dihedral_deg) > 20.0:
+        raise ConfigError(f"{source}: [wing] semi_span_m must be 0.5-40 m and dihedral_deg "
+                          f"within +-20 deg, not {cfg.wing.semi_span_m}, "
+                          f"{cfg.wing.dihedral_deg}")
     model = data.get("model", {})
     unknown = set(model) - set(EFFECT_NAMES)
     if unknown:

@@ -63,23 +63,32 @@ import pandas as pd
 from numba import njit
 from scipy import signal
 
-from processing import frames
-from processing.wind_product import DIHEDRAL_DEG, probe_position_m
+from processing import frames, stage_health
+from processing.navigation.inputs import regularise_imu_times
+from processing.stage_health import StageHealth
+from processing.wind_product import probe_position_m, wing_normal_body
 
-N_STATES = 14
+N_STATES = 15
 STATE_NAMES = ("d_m", "ddot_ms", "d2dot_ms2", "delta_v_rad", "gamma", "eta_x_ms2",
                "eta_y_ms2", "eta_z_ms2", "dpsi1_rad", "dtheta1_rad", "dpsi2_rad",
-               "dphi2_rad", "dtheta3_rad", "dphi3_rad")
-CROSS_AXIS_NAMES = STATE_NAMES[8:]
+               "dphi2_rad", "dtheta3_rad", "dphi3_rad", "k_load_m_per_g")
+CROSS_AXIS_NAMES = STATE_NAMES[8:14]
+#: Standard gravity, the unit of the load factor (m/s^2).
+G0_MS2 = 9.80665
 ACCEL_PERIOD_S = 1.0 / 40.0
+ACCEL_FULL_SCALE_MS2 = 32767 * 0.002  # ADP_ACCEL: int16 at 0.002 m/s^2 (spec, 0x302)
 
 
 @dataclass
 class FlexOptions:
     """Tuning of the flexure filter (SI units; see the module docstring for the choices)."""
 
-    mode_hz: float = 4.0  # first bending mode the d'' noise is sized for
-    sigma_a_ms2: float = 6.0  # RMS tip acceleration the d'' noise allows at mode_hz
+    mode_hz: float | None = None  # bending mode the d'' noise is sized for; None: from data
+    sigma_a_ms2: float | None = None  # RMS tip acceleration the d'' noise allows; None: data
+    sigma_a_margin: float = 2.0  # data-sized sigma_a = margin x measured tip accel RMS
+    load_factor_model: bool = True  # virtual measurement d = K (n - 1), K a state (m/g)
+    k_load_sigma0_m_per_g: float = 1.0
+    k_load_rw_m_per_g_sqrt_s: float = 1e-4
     virtual_sigma_m: float = 0.05  # std of the virtual measurement d = 0
     accel_sigma_ms2: tuple = (0.05, 0.05, 0.05)  # probe accel noise incl. w' noise (x, y, z)
     bias_sigma0_ms2: float = 0.1  # initial std of eta (10 mg: MEMS triad and IMU together)
@@ -88,25 +97,18 @@ class FlexOptions:
     cross_rw_rad_sqrt_s: float = 1e-7
     dv_sigma0_rad: float = 1e-3  # an offset of dv is a y bias until the aircraft manoeuvres
     dv_rw_rad_sqrt_s: float = 1e-4  # torsion the model leaves out
-    gamma0_rad_m: float = 0.0
-    gamma_sigma0_rad_m: float = 0.3  # uniform cantilever: 1.5 / semi-span = 0.16 rad/m
+    gamma0_rad_m: float | None = None  # None: -1.5 / semi-span, a cantilever's tip slope
+    gamma_sigma0_rad_m: float = 0.05  # a third of the reference value (0.16 rad/m)
     gamma_rw_rad_m_sqrt_s: float = 1e-5
     wdot_smoothing: int = 1  # Savitzky-Golay window (samples, odd) on w'; 1 = none
     match_noise: bool = True  # second pass with accel noise matched to the innovations
     accel_sigma_floor_ms2: float = 0.01
     nominal_rate_hz: float = 40.0
 
-    @property
-    def q_jerk(self) -> float:
+    def q_jerk(self, mode_hz: float, sigma_a_ms2: float) -> float:
         """Jerk noise density (m^2/s^5): the per-step change of a mode_hz sinusoid."""
-        w = 2.0 * np.pi * self.mode_hz
-        return (w * self.sigma_a_ms2) ** 2 / self.nominal_rate_hz
-
-
-def wing_normal_body(dihedral_deg: float = DIHEDRAL_DEG) -> np.ndarray:
-    """Upward unit normal n of the starboard wing plane in body axes (Eq. 44)."""
-    g = np.radians(dihedral_deg)
-    return np.array([0.0, -np.sin(g), -np.cos(g)])
+        w = 2.0 * np.pi * mode_hz
+        return (w * sigma_a_ms2) ** 2 / self.nominal_rate_hz
 
 
 # ------------------------------------------------------------------ the compiled filter
@@ -244,10 +246,11 @@ def scalar_update(x, p, hrow, nu, r, ph):
 
 
 @njit(cache=True)
-def run_filter(t, z, ok, f1, w, wd, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, r_virt):
+def run_filter(t, z, ok, f1, w, wd, dn, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, r_virt):
     """The forward EKF over all samples (the per-sample loop of section 5).
 
-    Returns (states (N, 14), state std (N, 14), innovations (N, 4) of the x, y, z probe
+    ``dn`` is the load factor less one (g) of the virtual measurement ``d = K dn``.
+    Returns (states (N, 15), state std (N, 15), innovations (N, 4) of the x, y, z probe
     accelerometers and the virtual measurement, their predicted std (N, 4), final P).
     The vector measurement is processed as sequential scalar updates linearised once at
     the predicted state, which is the batch EKF update; innovations and their std are
@@ -275,14 +278,15 @@ def run_filter(t, z, ok, f1, w, wd, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, r_vi
             for i in range(3):
                 nu_out[k, i] = z[k, i] - a[i]
                 std_out[k, i] = np.sqrt(_quad(p, h[i], ph) + r_acc[i])
-            nu_out[k, 3] = -x[0]
-            std_out[k, 3] = np.sqrt(p[0, 0] + r_virt)
+            hv[14] = -dn[k]
+            nu_out[k, 3] = x[14] * dn[k] - x[0]
+            std_out[k, 3] = np.sqrt(_quad(p, hv, ph) + r_virt)
             for i in range(3):
                 nu = nu_out[k, i]
                 for j in range(m):
                     nu -= h[i, j] * (x[j] - xp[j])
                 scalar_update(x, p, h[i], nu, r_acc[i], ph)
-            scalar_update(x, p, hv, -x[0], r_virt, ph)
+            scalar_update(x, p, hv, x[14] * dn[k] - x[0], r_virt, ph)
             for i in range(m):
                 for j in range(i + 1, m):
                     v = 0.5 * (p[i, j] + p[j, i])
@@ -310,6 +314,15 @@ class FlexInputs:
     rate_source: str
     r: np.ndarray  # probe position, body axes (m)
     v0: float  # probe accelerometer roll at rest (rad, Eq. 47)
+    nv: np.ndarray  # upward normal of the starboard wing plane, body axes (Eq. 44)
+    gamma0_rad_m: float  # prior tip roll per metre of bending: -1.5 / semi-span (cantilever)
+    dn: np.ndarray  # load factor less one, -f1_z / g0 - 1 (g); lift bends the wing
+    airborne: np.ndarray  # impact pressure above the probe's minimum airspeed
+
+
+def saturated(z: np.ndarray, full_scale_ms2: float = ACCEL_FULL_SCALE_MS2) -> np.ndarray:
+    """Samples with any axis at the frame's full scale (int16 x 0.002 m/s^2): clipped."""
+    return np.any(np.abs(z) >= full_scale_ms2 - 0.002, axis=1)
 
 
 def _rate_at(ts: np.ndarray, ws: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -331,6 +344,15 @@ def window_rates(ts: np.ndarray, ws: np.ndarray, t: np.ndarray, period: float,
     return 0.5 * (w_end + w_start), wd
 
 
+def _sample_times(stream: pd.DataFrame) -> np.ndarray:
+    """A stream's GPS times regularised to its sample count (``seq``), jitter removed (s)."""
+    t = stream["gps_time_s"].to_numpy(float)
+    seq = stream["seq"].to_numpy() if "seq" in stream else None
+    if t.size < 3 or np.any(np.diff(t) <= 0.0):
+        return t
+    return regularise_imu_times(t, seq)[0]
+
+
 def _known_ms(config, effect: str, key: str) -> float:
     k = config.known(effect)
     return float(k.get(key, 0.0)) if k else 0.0
@@ -340,14 +362,18 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
     """Probe accelerometers, IMU specific force and body rates at the probe sample times."""
     acc = state.flight.streams["adp_accel"]
     imu = state.flight.streams["imu"]
-    t = acc["gps_time_s"].to_numpy(float) - _known_ms(state.config, "adp_time_offset",
-                                                      "ms") / 1000.0
+    # Both boards sample on steady oscillators; their frames' arrival stamps carry the bus's
+    # jitter (a few ms at worst), which at the bending mode's tip acceleration (tens of
+    # m/s^2 at 4 Hz) would be metres per second squared of error.
+    t = _sample_times(acc) - _known_ms(state.config, "adp_time_offset", "ms") / 1000.0
     z = acc[["ax_ms2", "ay_ms2", "az_ms2"]].to_numpy(float)
-    ok = np.all(np.isfinite(z), axis=1)
+    ok = np.all(np.isfinite(z), axis=1) & ~saturated(z)
     if "status" in acc:
-        st = acc["status"].to_numpy().astype(np.int64)
-        ok &= ((st & 1) != 0) & ((st & 2) == 0)
-    ti = imu["gps_time_s"].to_numpy(float)
+        # The spec defines only bit 0 (valid) of ADP_ACCEL's status in common with its other
+        # frames; bit 1 means "heater on" to some probes and "saturated" to others, so
+        # saturation is read from the values themselves (see saturated()).
+        ok &= (acc["status"].to_numpy().astype(np.int64) & 1) != 0
+    ti = _sample_times(imu)
     fi = imu[["ax_ms2", "ay_ms2", "az_ms2"]].to_numpy(float)
     nav = state.products.get("navigation")
     if nav is not None and all(f"accel_bias_{a}_ms2" in nav for a in "xyz"):
@@ -367,8 +393,29 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
         source = "imu gyros"
     w, wd = window_rates(ts, ws, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
     ok &= (t >= ti[0]) & (t <= ti[-1]) & (t - ACCEL_PERIOD_S >= ts[0]) & (t <= ts[-1])
+    airborne = _airborne(state, t)
+    # On the ground the wheels, not the lift, carry the weight: the wing's load is not the
+    # specific force there, so the filter runs on the airborne samples only.
+    ok &= airborne
     return FlexInputs(t, z, ok, f1, w, wd, source, probe_position_m(state.config),
-                      float(np.radians(state.config.probe.accel_roll_deg)))
+                      float(np.radians(state.config.probe.accel_roll_deg)),
+                      wing_normal_body(state.config.wing.dihedral_deg),
+                      -1.5 / state.config.wing.semi_span_m, -f1[:, 2] / G0_MS2 - 1.0,
+                      airborne)
+
+
+def _airborne(state, t: np.ndarray) -> np.ndarray:
+    """Samples where the impact pressure says the aircraft flies (above ``tas_min_ms``).
+
+    Sea-level density makes the threshold conservative: at altitude the same impact
+    pressure means a higher airspeed.
+    """
+    adp = state.flight.streams.get("adp")
+    if adp is None or "q_pa" not in adp or len(adp) < 2:
+        return np.ones(t.size, bool)
+    q_min = 0.5 * 1.225 * state.config.tas_min_ms**2
+    q = np.interp(t, adp["gps_time_s"].to_numpy(float), adp["q_pa"].to_numpy(float))
+    return np.nan_to_num(q) >= q_min
 
 
 # ------------------------------------------------------------------ running it
@@ -387,15 +434,18 @@ def matched_noise(nu: np.ndarray, nu_std: np.ndarray, r_acc: np.ndarray,
     v = nu[skip:]
     hph = nu_std[skip:] ** 2 - r_acc[None, :]
     est = np.nanmean(v**2, axis=0) - np.nanmean(hph, axis=0)
-    return np.maximum(est, floor_ms2**2)
+    # Only ever raised: where the bending mode dominates an axis, H P H^T is mostly the d''
+    # process noise, and lowering R below the sensor's own noise there makes the filter
+    # over-trust that axis (NIS of 6 on a real wing).
+    return np.maximum(est, np.maximum(r_acc, floor_ms2**2))
 
 
 def initial_state(inp: FlexInputs, r: np.ndarray, nv: np.ndarray, v0: float,
                   opts: FlexOptions) -> tuple[np.ndarray, np.ndarray]:
     """x0 (eta from the first second, so the start does not ring) and diagonal P0."""
     x0 = np.zeros(N_STATES)
-    x0[4] = opts.gamma0_rad_m
-    good = np.flatnonzero(inp.ok)[:40]
+    x0[4] = inp.gamma0_rad_m if opts.gamma0_rad_m is None else opts.gamma0_rad_m
+    good = np.flatnonzero(inp.ok)[:40]  # the first second in the air
     if good.size:
         h = np.zeros((3, N_STATES))
         resid = [inp.z[k] - measurement(x0, inp.f1[k], inp.w[k], inp.wd[k], r, nv, v0, h)
@@ -406,7 +456,8 @@ def initial_state(inp: FlexInputs, r: np.ndarray, nv: np.ndarray, v0: float,
     sig[3] = opts.dv_sigma0_rad
     sig[4] = opts.gamma_sigma0_rad_m
     sig[5:8] = opts.bias_sigma0_ms2
-    sig[8:] = opts.cross_sigma0_rad
+    sig[8:14] = opts.cross_sigma0_rad
+    sig[14] = opts.k_load_sigma0_m_per_g if opts.load_factor_model else 0.0
     return x0, np.diag(sig**2)
 
 
@@ -416,7 +467,8 @@ def random_walk_densities(opts: FlexOptions) -> np.ndarray:
     q[3] = opts.dv_rw_rad_sqrt_s**2
     q[4] = opts.gamma_rw_rad_m_sqrt_s**2
     q[5:8] = opts.bias_rw_ms2_sqrt_s**2
-    q[8:] = opts.cross_rw_rad_sqrt_s**2
+    q[8:14] = opts.cross_rw_rad_sqrt_s**2
+    q[14] = opts.k_load_rw_m_per_g_sqrt_s**2 if opts.load_factor_model else 0.0
     return q
 
 
@@ -427,32 +479,63 @@ class FlexResult:
     report: dict
 
 
+def process_noise(inp: FlexInputs, opts: FlexOptions) -> tuple[float, float, str]:
+    """(mode_hz, sigma_a_ms2, source) of the d'' noise: configured, or sized from the data.
+
+    The tip acceleration is what the probe senses beyond a rigid wing along the wing
+    normal; its RMS in 1-15 Hz (times ``sigma_a_margin``, for the peaks of a narrow-band
+    mode) and its spectral peak there set how fast d'' may change between samples. A stiff
+    wing gets a small noise, a soft one a large noise, with no value tied to one airframe.
+    """
+    if opts.mode_hz is not None and opts.sigma_a_ms2 is not None:
+        return float(opts.mode_hz), float(opts.sigma_a_ms2), "configured"
+    ok = inp.ok
+    if ok.sum() < 1024:
+        return opts.mode_hz or 4.0, opts.sigma_a_ms2 or 6.0, "default (too few samples)"
+    n2 = frames.roll_matrix(inp.v0) @ inp.nv
+    resid = (inp.z - rigid_probe_accel(inp, inp.r, inp.v0))[ok] @ n2
+    fs = 1.0 / ACCEL_PERIOD_S
+    b, a = signal.butter(2, [1.0, 15.0], btype="band", fs=fs)
+    tip = signal.filtfilt(b, a, resid - resid.mean())
+    sigma = max(opts.sigma_a_margin * float(np.std(tip)), 1.0)
+    f, pxx = signal.welch(tip, fs=fs, nperseg=1024)
+    sel = (f >= 1.5) & (f <= 15.0)
+    mode = float(f[sel][np.argmax(pxx[sel])])
+    return (float(opts.mode_hz or mode), float(opts.sigma_a_ms2 or sigma), "data")
+
+
 def estimate_flex(state, opts: FlexOptions | None = None) -> FlexResult:
     """Run the flexure filter on a flight (see the module docstring)."""
     opts = opts or FlexOptions()
     inp = flex_inputs(state, opts)
     r, v0 = inp.r, inp.v0
-    nv = wing_normal_body()
+    nv = inp.nv
     x0, p0 = initial_state(inp, r, nv, v0, opts)
+    noise = process_noise(inp, opts)
     r_acc = np.asarray(opts.accel_sigma_ms2, float) ** 2
-    args = (inp.t, inp.z, inp.ok, inp.f1, inp.w, inp.wd, r, nv, v0, x0, p0, opts.q_jerk,
-            random_walk_densities(opts))
+    dn = inp.dn if opts.load_factor_model else np.zeros_like(inp.dn)
+    args = (inp.t, inp.z, inp.ok, inp.f1, inp.w, inp.wd, dn, r, nv, v0, x0, p0,
+            opts.q_jerk(noise[0], noise[1]), random_walk_densities(opts))
     xs, sd, nu, nu_std, _ = run_filter(*args, r_acc, opts.virtual_sigma_m**2)
     if opts.match_noise and inp.ok.sum() > 400:
         r_acc = matched_noise(nu[inp.ok, :3], nu_std[inp.ok, :3], r_acc,
                               opts.accel_sigma_floor_ms2)
         xs, sd, nu, nu_std, _ = run_filter(*args, r_acc, opts.virtual_sigma_m**2)
+    # No estimate where the filter did not run (on the ground, before the first sample).
+    run = np.cumsum(inp.ok) > 0
+    xs[~run] = np.nan
     table = pd.DataFrame({"gps_time_s": inp.t})
     for i, name in enumerate(STATE_NAMES[:8]):
         table[name] = xs[:, i]
     table["d_std_m"] = sd[:, 0]
     table["ddot_std_ms"] = sd[:, 1]
+    table["airborne"] = inp.airborne
     innov = pd.DataFrame({"gps_time_s": inp.t})
     for i, ax in enumerate(("x", "y", "z", "d")):
         innov[f"innovation_{ax}"] = nu[:, i]
         innov[f"innovation_std_{ax}"] = nu_std[:, i]
     innov = innov[inp.ok].reset_index(drop=True)
-    return FlexResult(table, innov, flex_report(table, innov, xs, sd, inp, opts, r_acc))
+    return FlexResult(table, innov, flex_report(table, innov, xs, sd, inp, opts, r_acc, noise))
 
 
 def mode_frequency_hz(t: np.ndarray, d: np.ndarray, band=(1.0, 15.0)) -> float | None:
@@ -490,14 +573,14 @@ def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
     c = frames.roll_matrix(inp.v0)
     s_, c_ = np.sin(inp.v0), np.cos(inp.v0)
     dc = np.array([[0.0, 0.0, 0.0], [0.0, -s_, c_], [0.0, -c_, -s_]])
-    return xs[-1, 5:8] + cross_axis_matrix(xs[-1, 8:]) @ c @ f + dv * (dc @ f)
+    return xs[-1, 5:8] + cross_axis_matrix(xs[-1, 8:14]) @ c @ f + dv * (dc @ f)
 
 
 def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,
-                r_acc: np.ndarray) -> dict:
+                r_acc: np.ndarray, noise: tuple) -> dict:
     """Summary for the flight report: displacement and velocity RMS, mode, biases."""
-    d = table["d_m"].to_numpy()
-    dd = table["ddot_ms"].to_numpy()
+    d = table["d_m"].to_numpy()[inp.ok]
+    dd = table["ddot_ms"].to_numpy()[inp.ok]
     last = xs[-1]
     rigid = inp.z - rigid_probe_accel(inp, inp.r, inp.v0) - last[5:8]
     nis = {}
@@ -506,46 +589,100 @@ def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,
         nis[ax] = float(np.nanmean(v**2)) if v.size else None
     return {
         "modelled": True,
-        "samples": int(d.size),
+        "samples": int(table.shape[0]),
         "rate_source": inp.rate_source,
         "tip_displacement_rms_m": float(np.sqrt(np.mean(d**2))),
         "tip_displacement_mean_m": float(np.mean(d)),
         "tip_velocity_rms_ms": float(np.sqrt(np.mean(dd**2))),
         "probe_minus_rigid_rms_ms2": [float(v) for v in np.sqrt(np.mean(rigid[inp.ok]**2,
                                                                           axis=0))],
-        "mode_frequency_hz": mode_frequency_hz(inp.t, d),
+        "mode_frequency_hz": mode_frequency_hz(inp.t[inp.ok], d),
         "gamma_rad_per_m": float(last[4]),
         "gamma_std_rad_per_m": float(sd[-1, 4]),
         "accel_bias_ms2": [float(v) for v in last[5:8]],
         "accel_bias_std_ms2": [float(v) for v in sd[-1, 5:8]],
         "apparent_bias_1g_ms2": [float(v) for v in apparent_bias_1g(xs, inp)],
-        "cross_axis_rad": {n: float(v) for n, v in zip(CROSS_AXIS_NAMES, last[8:], strict=True)},
+        "cross_axis_rad": {n: float(v) for n, v in zip(CROSS_AXIS_NAMES, last[8:14],
+                                                       strict=True)},
+        "k_load_m_per_g": float(last[14]),
+        "k_load_std_m_per_g": float(sd[-1, 14]),
+        "airborne_samples": int(inp.ok.sum()),
+        "process_noise": {"mode_hz": noise[0], "sigma_a_ms2": noise[1],
+                          "source": noise[2]},
         "normalised_innovation_squared": nis,
         "accel_sigma_used_ms2": [float(v) for v in np.sqrt(r_acc)],
-        "options": {"mode_hz": opts.mode_hz, "sigma_a_ms2": opts.sigma_a_ms2,
-                    "virtual_sigma_m": opts.virtual_sigma_m,
+        "options": {"virtual_sigma_m": opts.virtual_sigma_m,
+                    "load_factor_model": opts.load_factor_model,
                     "accel_sigma_ms2": list(opts.accel_sigma_ms2),
                     "wdot_smoothing": opts.wdot_smoothing},
     }
+
+
+def flex_health(res: FlexResult, inp_semi_span_m: float) -> StageHealth:
+    """The flexure filter's verdict on itself: consistency, physical ranges, covariance.
+
+    Windowed NIS (10 s windows) of each accelerometer axis and of the virtual measurement
+    against the chi-square band; the states inside what a wing can do (|d| and |K| under
+    15 % of the semi-span, |d'| under 5 m/s, probe-triad biases under 1 m/s^2, |gamma|
+    under 1 rad/m); the displacement's std in the air under half a metre.
+    """
+    h = StageHealth()
+    innov, table, rep = res.innovations, res.table, res.report
+    for ax in ("x", "y", "z", "d"):
+        nis = (innov[f"innovation_{ax}"] / innov[f"innovation_std_{ax}"]).to_numpy() ** 2
+        chk = stage_health.windowed_nis(nis, 1, 400)
+        h.checks[f"nis_{ax}"] = chk
+        if chk["windows"] and (chk["fraction_above"] > 0.25 or chk["median_mean"] > 3.0):
+            h.degrade(f"probe accelerometer {ax} innovations inconsistent "
+                      f"(median windowed NIS {chk['median_mean']:.1f}, "
+                      f"{100 * chk['fraction_above']:.0f} % of 10 s windows above the band)"
+                      if ax != "d" else
+                      f"tip displacement pulled away from the load-factor model "
+                      f"(median windowed NIS {chk['median_mean']:.1f})")
+    air = table["airborne"].to_numpy()
+    d = np.abs(table["d_m"].to_numpy()[air])
+    dd = np.abs(table["ddot_ms"].to_numpy()[air])
+    limits = {"max_abs_d_m": (np.nanmax(d) if d.size else 0.0, 0.15 * inp_semi_span_m),
+              "max_abs_ddot_ms": (np.nanmax(dd) if dd.size else 0.0, 5.0),
+              "max_abs_bias_ms2": (float(np.max(np.abs(rep["accel_bias_ms2"]))), 1.0),
+              "abs_gamma_rad_per_m": (abs(rep["gamma_rad_per_m"]), 1.0),
+              "abs_k_load_m_per_g": (abs(rep["k_load_m_per_g"]), 0.15 * inp_semi_span_m),
+              # In the air only: after landing the filter has no updates and its
+              # covariance grows without meaning anything.
+              "max_airborne_d_std_m": (float(np.nanmax(table["d_std_m"].to_numpy()[air]))
+                                       if air.any() else 0.0, 0.5)}
+    for name, (value, limit) in limits.items():
+        h.checks[name] = {"value": float(value), "limit": float(limit)}
+        if not np.isfinite(value) or value > limit:
+            h.degrade(f"{name} = {value:.3g} beyond {limit:.3g}")
+    return h
 
 
 def flex_stage(state, opts: FlexOptions | None = None) -> None:
     """Chain stage: ``state.products['flex']``, ``residuals['flex_innovations']``, report.
 
     Switched by ``[model] wing_flex``: when the configuration does not model it, no product
-    is made (the wind stage then flags ``no_flex_correction``).
+    is made (the wind stage then flags ``no_flex_correction``). A filter that fails its
+    own checks (:func:`flex_health`) makes no product either: the wind falls back to the
+    rigid wing, and the stage is ``degraded`` with the reasons.
     """
     streams = state.flight.streams
     if not state.config.models("wing_flex"):
         state.report["flex"] = {"modelled": False}
+        stage_health.skipped(state.report, "flexure", "wing_flex not modelled in [model]")
         return
     if streams.get("adp_accel") is None or streams.get("imu") is None or \
             len(streams["adp_accel"]) < 2:
         state.report["flex"] = {"modelled": True, "skipped": "no probe accelerometer or IMU"}
+        stage_health.skipped(state.report, "flexure", "no probe accelerometer or IMU")
         return
     res = estimate_flex(state, opts)
-    state.products["flex"] = res.table
+    health = flex_health(res, state.config.wing.semi_span_m)
     state.residuals["flex_innovations"] = res.innovations
     state.report["flex"] = res.report
-
-
+    if health.status == "ok":
+        state.products["flex"] = res.table
+    else:
+        health.reasons.append("flex product withheld: the wind uses the rigid wing")
+        state.report["flex"]["fallback"] = "rigid wing"
+    stage_health.record(state.report, "flexure", health)

@@ -11,6 +11,7 @@ to it, and records its verdict in ``report["stages"]`` (:mod:`processing.stage_h
 
 from __future__ import annotations
 
+import inspect
 import logging
 import os
 import shutil
@@ -85,7 +86,10 @@ def requires(func, product: str | None, stream: str | None):
         if stream is not None and stream not in state.flight.streams:
             stage_health.skipped(state.report, name, f"no {stream} stream")
             return
-        func(state)
+        if "name" in inspect.signature(func).parameters:
+            func(state, name=name)
+        else:
+            func(state)
         # A stage that says nothing about itself has no checks: ok by default.
         state.report.setdefault("stages", {}).setdefault(name, StageHealth().as_dict())
 

@@ -26,7 +26,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from processing import airdata, frames
+from processing import airdata, frames, stage_health
+from processing.stage_health import StageHealth
 from processing.wind import ned_to_uvw, wind_ned
 
 QC_BITS = {
@@ -36,12 +37,16 @@ QC_BITS = {
     3: "adp_iced: ADP status iced bit set",
     4: "navigation_gap: no navigation sample within 0.1 s",
     5: "navigation_flagged: the navigation solution is flagged at this time",
-    6: "no_flex_correction: wing flexure not modelled",
+    6: "no_flex_correction: wing flexure not modelled, or its stage degraded (rigid wing)",
     7: "no_temperature_product: TAS from the thermistor without lag correction",
+    8: "implausible: |u| or |v| over 80 m/s, |w| over 25 m/s, or TAS over 250 m/s",
 }
+#: Limits beyond which a wind sample is not physics at these altitudes (m/s).
+PLAUSIBLE_HORIZONTAL_MS = 80.0
+PLAUSIBLE_VERTICAL_MS = 25.0
+PLAUSIBLE_TAS_MS = 250.0
 BANK_MAX_DEG = 50.0
 NAV_GAP_S = 0.1
-DIHEDRAL_DEG = 6.5
 
 
 def _known(config, effect: str, key: str, default: float = 0.0) -> float:
@@ -107,9 +112,15 @@ def flex_velocity_body(state, t: np.ndarray) -> np.ndarray | None:
         return None
     gain = _known(state.config, "wing_flex", "gain", 1.0)
     ddot = gain * np.interp(t, flex["gps_time_s"].to_numpy(), flex["ddot_ms"].to_numpy())
-    g = np.radians(DIHEDRAL_DEG)
-    n_up = np.array([0.0, -np.sin(g), -np.cos(g)])
-    return ddot[:, None] * n_up[None, :]
+    # No estimate on the ground (the filter runs in the air): rigid wing there, QC bit 6.
+    ddot = np.where(np.isfinite(ddot), ddot, np.nan)
+    return ddot[:, None] * wing_normal_body(state.config.wing.dihedral_deg)[None, :]
+
+
+def wing_normal_body(dihedral_deg: float) -> np.ndarray:
+    """Upward unit normal n of the starboard wing plane in body axes (Eq. 44)."""
+    g = np.radians(dihedral_deg)
+    return np.array([0.0, -np.sin(g), -np.cos(g)])
 
 
 def compute_wind(state) -> pd.DataFrame:
@@ -131,6 +142,9 @@ def compute_wind(state) -> pd.DataFrame:
     v_imu = np.column_stack([n["vn_ms"], n["ve_ms"], n["vd_ms"]])
     w_nb = np.column_stack([n["p_rads"], n["q_rads"], n["r_rads"]])
     flex = flex_velocity_body(state, t)
+    no_flex = np.ones(t.size, bool) if flex is None else ~np.isfinite(flex[:, 2])
+    if flex is not None:
+        flex = np.nan_to_num(flex)
     wind = wind_ned(v_imu, n["c_nb"], w_nb, probe_position_m(cfg), v_rel, flex)
     uvw = ned_to_uvw(wind)
     status = adp["status"].to_numpy().astype(np.int64) if "status" in adp else \
@@ -143,10 +157,14 @@ def compute_wind(state) -> pd.DataFrame:
     qc |= n["gap"].astype(np.uint32) << 4
     if "nav_qc" in n:
         qc |= n["nav_qc"].astype(np.uint32) << 5
-    if flex is None:
-        qc |= np.uint32(1 << 6)
+    qc |= no_flex.astype(np.uint32) << 6
     if not have_temp:
         qc |= np.uint32(1 << 7)
+    with np.errstate(invalid="ignore"):
+        bad = (np.abs(uvw[:, 0]) > PLAUSIBLE_HORIZONTAL_MS) | \
+            (np.abs(uvw[:, 1]) > PLAUSIBLE_HORIZONTAL_MS) | \
+            (np.abs(uvw[:, 2]) > PLAUSIBLE_VERTICAL_MS) | (tas > PLAUSIBLE_TAS_MS)
+    qc |= bad.astype(np.uint32) << 8
     return pd.DataFrame({
         "gps_time_s": t,  # the air data's sampling instant, after any known ADP delay
         "u_ms": uvw[:, 0], "v_ms": uvw[:, 1], "w_ms": uvw[:, 2],
@@ -156,11 +174,12 @@ def compute_wind(state) -> pd.DataFrame:
     })
 
 
-def wind_stage(state) -> None:
+def wind_stage(state, name: str = "wind") -> None:
     """Chain stage: ``state.products['wind']`` at 20 Hz."""
     state.products["wind"] = compute_wind(state)
     w = state.products["wind"]
-    good = w["qc_flags"].to_numpy() & 0b111111 == 0
+    qc = w["qc_flags"].to_numpy()
+    good = qc & (0b111111 | 1 << 8) == 0
     state.report["wind"] = {
         "samples": len(w),
         "good_fraction": float(good.mean()) if len(w) else 0.0,
@@ -170,3 +189,19 @@ def wind_stage(state) -> None:
         "qc_bits": {str(k): v for k, v in QC_BITS.items()},
         "probe_position_m": probe_position_m(state.config).tolist(),
     }
+    stage_health.record(state.report, name, wind_health(state, qc))
+
+
+def wind_health(state, qc: np.ndarray) -> StageHealth:
+    """The wind's verdict: rigid-wing fallback, implausible samples."""
+    h = StageHealth()
+    flex = state.report.get("stages", {}).get("flexure", {})
+    if state.config.models("wing_flex") and "flex" not in state.products:
+        h.degrade("wing flexure modelled but its stage gave no product "
+                  f"({flex.get('status', 'missing')}): rigid-wing wind, QC bit 6 set")
+    airborne = (qc & 1) == 0
+    n_bad = int(np.sum(((qc >> 8) & 1)[airborne]))
+    h.checks["implausible_airborne_samples"] = n_bad
+    if n_bad > 0.01 * max(int(airborne.sum()), 1):
+        h.degrade(f"{n_bad} airborne samples outside physical limits (QC bit 8)")
+    return h
