@@ -41,7 +41,7 @@ def cmd_simulate(args) -> int:
     from processing.simulation.run import parse_effects, simulate
 
     summary = simulate(args.scenario, args.seed, args.out, parse_effects(args.effect),
-                       args.undeclared)
+                       args.undeclared, mismatch=args.mismatch)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -203,6 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="set an effect's magnitude (0 switches it off); repeatable")
     s.add_argument("--undeclared", nargs="+", default=[], metavar="NAME",
                    help="effects present in the data but left out of aircraft.toml")
+    s.add_argument("--mismatch", action="store_true",
+                   help="draw the noise processes, turbulence and declaration errors per seed "
+                        "so they differ from the filters' models (docs/simulator.md)")
     s.set_defaults(func=cmd_simulate)
 
     i = sub.add_parser("ingest", help="decode a drive into per-stream Parquet files")

@@ -26,6 +26,9 @@ from processing import frames
 R_DRY_J_KGK = 287.05
 EPSILON = 0.622  # R_d / R_v
 VON_KARMAN_A = 1.339  # wavenumber scale of the von Karman spectra
+#: Default gust sigma (m/s, each component) in the boundary layer and above it.
+TURBULENCE_SIGMA_BL_MS = 0.6
+TURBULENCE_SIGMA_FT_MS = 0.15
 
 
 def smooth_step(x) -> np.ndarray:
@@ -81,7 +84,8 @@ class Atmosphere:
     Parameters left as ``None`` are drawn from the seed around Hong Kong spring values.
     ``turbulence_sigma_bl_ms`` is the gust standard deviation (each component) in the
     boundary layer, ``turbulence_sigma_ft_ms`` above it; the boundary-layer top is the
-    inversion base.
+    inversion base. ``mesoscale_w_rms_ms`` (0 = none) is a slowly varying upward air
+    motion, the sum of sinusoids in time of ``mesoscale_periods_s`` and phases.
     """
 
     def __init__(
@@ -100,10 +104,13 @@ class Atmosphere:
         wind_3km_ms: float | None = None,
         surface_wind_from_deg: float | None = None,
         veer_3km_deg: float | None = None,
-        turbulence_sigma_bl_ms: float = 0.6,
-        turbulence_sigma_ft_ms: float = 0.15,
+        turbulence_sigma_bl_ms: float = TURBULENCE_SIGMA_BL_MS,
+        turbulence_sigma_ft_ms: float = TURBULENCE_SIGMA_FT_MS,
         integral_length_m: float = 300.0,
         turbulence_spacing_m: float = 1.0,
+        mesoscale_w_rms_ms: float = 0.0,
+        mesoscale_periods_s: tuple = (),
+        mesoscale_phases_rad: tuple = (),
     ) -> None:
         rng = np.random.default_rng([seed, 1])
         self.seed = seed
@@ -123,6 +130,9 @@ class Atmosphere:
         self.sigma_ft_ms = turbulence_sigma_ft_ms
         self.integral_length_m = integral_length_m
         self.turbulence_spacing_m = turbulence_spacing_m
+        self.mesoscale_w_rms_ms = float(mesoscale_w_rms_ms)
+        self.mesoscale_periods_s = tuple(mesoscale_periods_s)
+        self.mesoscale_phases_rad = tuple(mesoscale_phases_rad)
         self._fields: dict[int, np.ndarray] = {}
         self._ln_p = self._integrate_hydrostatic()
 
@@ -242,6 +252,15 @@ class Atmosphere:
                 ]
             )
         return self._fields[n]
+
+    def mesoscale_up_ms(self, t_s) -> np.ndarray:
+        """Mesoscale upward air motion (m/s) at times ``t_s`` (s from the start)."""
+        t = np.asarray(t_s, dtype=float)
+        if self.mesoscale_w_rms_ms == 0.0 or not self.mesoscale_periods_s:
+            return np.zeros(t.shape)
+        amp = self.mesoscale_w_rms_ms * np.sqrt(2.0 / len(self.mesoscale_periods_s))
+        return amp * sum(np.sin(2.0 * np.pi * t / p + ph) for p, ph in
+                         zip(self.mesoscale_periods_s, self.mesoscale_phases_rad, strict=True))
 
     def turbulence_along_path(self, xi_m, h) -> np.ndarray:
         """Gusts (m/s) at along-air-path distances ``xi_m`` and heights ``h``, shape (N, 3).

@@ -47,6 +47,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from processing.simulation.mismatch import Mismatch
+
 #: The reference installation (``spec/dio-dump.md``), body frame at the IMU, metres.
 REFERENCE_INSTALLATION: dict = {
     "name": "reference J4100",
@@ -220,12 +222,21 @@ class SensorConfig:
     gps_lag_tau_s: float = 60.0
     gps_lag_min_s: float = 0.0
     gps_lag_max_s: float = 0.0
+    gps_lag_steps_per_h: float = 0.0
+    gps_lag_step_s: float = 0.0
     gps_vel_noise_h_ms: float = 0.0
     gps_vel_noise_v_ms: float = 0.0
+    #: share of the velocity noise variance that is Gauss-Markov with ``gps_vel_tau_s``
+    gps_vel_coloured_fraction: float = 0.0
+    gps_vel_tau_s: float = 1.0
+    #: speed accuracy the boards report (m/s); 0 = 1.2 x the true horizontal noise level
+    gps_reported_sacc_ms: float = 0.0
     gps_pos_sigma_h_m: float = 0.0
     gps_pos_sigma_v_m: float = 0.0
     gps_pos_tau_s: float = 300.0
     gps_pos_common_fraction: float = 0.9
+    #: horizontal position accuracy the boards report (m); 0 = the true level
+    gps_reported_hacc_m: float = 0.0
     gps_serial_delay_s: float = 0.022
     gps_processing_delay_max_s: float = 0.100
     phase_noise_m: float = 0.0
@@ -253,6 +264,9 @@ class SensorConfig:
     q_noise_pa: float = 0.0
     p_flow_noise_pa: float = 0.0
     static_noise_pa: float = 0.0
+    #: share of the pressure noise variance that is Gauss-Markov with ``pressure_tau_s``
+    pressure_coloured_fraction: float = 0.0
+    pressure_tau_s: float = 0.2
     thermistor_noise_c: float = 0.0
     rh_noise_pct: float = 0.0
     lambda_s: float = REFERENCE_INSTALLATION["lambda_s"]
@@ -270,15 +284,19 @@ class SensorConfig:
     flex_gain: float = 0.0
     second_order_attitude: bool = True
     logger_drift_ppm: float = 0.0
+    #: the per-seed model mismatch (``mismatch.Mismatch``), None = the nominal processes
+    mismatch: Mismatch | None = None
 
     @classmethod
     def from_effects(
-        cls, magnitudes: dict[str, float] | None = None, seed: int = 0, noise_scale: float = 1.0
+        cls, magnitudes: dict[str, float] | None = None, seed: int = 0, noise_scale: float = 1.0,
+        mismatch: Mismatch | None = None,
     ) -> SensorConfig:
         """Configuration from effect VALUEs (module docstring); unspecified = default.
 
         ``noise_scale`` multiplies every white/coloured noise grade (0 = noise-free
-        sensors, for tests); it does not touch the effects.
+        sensors, for tests); it does not touch the effects. ``mismatch`` replaces the
+        nominal processes by a per-seed draw (``processing.simulation.mismatch``).
         """
         given = dict(magnitudes or {})
         unknown = sorted(set(given) - set(EFFECTS))
@@ -287,7 +305,8 @@ class SensorConfig:
         mag = {name: float(given.get(name, default[0])) for name, default in EFFECTS.items()}
         cfg = cls(seed=int(seed), magnitudes=mag)
         cfg = _apply_noise_grades(cfg, float(noise_scale))
-        return _apply_effects(cfg, mag, int(seed))
+        cfg = _apply_effects(cfg, mag, int(seed))
+        return cfg if mismatch is None else _apply_mismatch(cfg, mismatch)
 
     @classmethod
     def perfect(cls, seed: int = 0) -> SensorConfig:
@@ -373,6 +392,36 @@ def _apply_effects(cfg: SensorConfig, mag: dict[str, float], seed: int) -> Senso
     )
 
 
+def _apply_mismatch(cfg: SensorConfig, m: Mismatch) -> SensorConfig:
+    """The drawn processes in place of the nominal ones; the boards keep reporting the
+    accuracy of the nominal grade (a receiver does not know its own error process)."""
+    return replace(
+        cfg,
+        mismatch=m,
+        gps_lag_sigma_s=m.gps_lag_sigma_fraction * cfg.gps_lag_mean_s,
+        gps_lag_tau_s=m.gps_lag_tau_s,
+        gps_lag_steps_per_h=m.gps_lag_steps_per_h if cfg.gps_lag_mean_s else 0.0,
+        gps_lag_step_s=m.gps_lag_step_s,
+        gps_reported_sacc_ms=1.2 * cfg.gps_vel_noise_h_ms,
+        gps_vel_noise_h_ms=m.gps_vel_noise_scale * cfg.gps_vel_noise_h_ms,
+        gps_vel_noise_v_ms=m.gps_vel_noise_scale * cfg.gps_vel_noise_v_ms,
+        gps_vel_coloured_fraction=m.gps_vel_coloured_fraction,
+        gps_vel_tau_s=m.gps_vel_tau_s,
+        gps_reported_hacc_m=cfg.gps_pos_sigma_h_m,
+        gps_pos_sigma_h_m=m.gps_pos_sigma_scale * cfg.gps_pos_sigma_h_m,
+        gps_pos_sigma_v_m=m.gps_pos_sigma_scale * cfg.gps_pos_sigma_v_m,
+        gps_pos_tau_s=m.gps_pos_tau_s,
+        gps_pos_common_fraction=m.gps_pos_common_fraction,
+        q_noise_pa=m.pressure_noise_scale * cfg.q_noise_pa,
+        p_flow_noise_pa=m.pressure_noise_scale * cfg.p_flow_noise_pa,
+        static_noise_pa=m.pressure_noise_scale * cfg.static_noise_pa,
+        pressure_coloured_fraction=m.pressure_coloured_fraction,
+        pressure_tau_s=m.pressure_tau_s,
+        gyro_noise_rads=m.gyro_noise_scale * cfg.gyro_noise_rads,
+        accel_noise_ms2=m.accel_noise_scale * cfg.accel_noise_ms2,
+    )
+
+
 def _vec(v) -> list[float]:
     return [round(float(x), 6) for x in v]
 
@@ -382,16 +431,31 @@ DECLARED_VALUE_EFFECTS = ("antenna_lever_arm", "probe_lever_arm", "probe_alpha_o
                           "probe_beta_offset", "recovery_factor")
 
 
+def _declaration_errors(m: Mismatch | None) -> dict:
+    """Declared minus true values of what a user measures (all zero without mismatch)."""
+    if m is None:
+        return {"gps1": 0.0, "gps2": 0.0, "probe": 0.0, "a0": 0.0, "a1": 0.0, "b0": 0.0,
+                "b1": 0.0, "accel_roll": 0.0, "recovery": 0.0, "lambda_s": 0.0,
+                "lambda_e": 0.0, "alpha_housing": 0.0}
+    return {"gps1": np.array(m.gps1_error_m), "gps2": np.array(m.gps2_error_m),
+            "probe": np.array(m.probe_error_m), "a0": m.a0_error_deg,
+            "a1": m.a1_error_fraction, "b0": m.b0_error_deg, "b1": m.b1_error_fraction,
+            "accel_roll": m.accel_roll_error_deg, "recovery": m.recovery_error,
+            "lambda_s": m.lambda_s_error_fraction, "lambda_e": m.lambda_e_error_fraction,
+            "alpha_housing": m.alpha_housing_error}
+
+
 def declared_aircraft(cfg: SensorConfig, undeclared: set[str] | None = None) -> dict:
     """The aircraft configuration a user would declare (TOML-ready dict, ``interface.md``).
 
     For each effect: if it is declared (not in ``undeclared``), the sections carry the TRUE
     values of the data (true positions, true A0/B0, true recovery, known lambda_e and
-    alpha_housing) and ``[model]`` says ``true`` when the effect is present in the data (a
-    table where a value is known: ``adp_time_offset = {ms = ...}``); an effect that is off
-    in the data has ``false``.  An undeclared effect keeps the nominal reference-installation
-    values and ``[model]`` says ``false``, so the processing starts without it and the
-    diagnostics must find it.
+    alpha_housing; with ``cfg.mismatch`` each plus the drawn error of a user's survey or
+    calibration, and A1/B1, the accelerometer roll and lambda_s too) and ``[model]`` says
+    ``true`` when the effect is present in the data (a table where a value is known:
+    ``adp_time_offset = {ms = ...}``); an effect that is off in the data has ``false``.
+    An undeclared effect keeps the nominal reference-installation values and ``[model]``
+    says ``false``, so the processing starts without it and the diagnostics must find it.
     """
     undeclared = set(undeclared or ())
     unknown = sorted(undeclared - set(EFFECTS))
@@ -402,26 +466,31 @@ def declared_aircraft(cfg: SensorConfig, undeclared: set[str] | None = None) -> 
     def declared(name: str) -> bool:
         return name not in undeclared
 
+    err = _declaration_errors(cfg.mismatch)
     ant = declared("antenna_lever_arm")
     positions = {
-        "gps1": _vec(cfg.gps1_pos_m if ant else ref["gps1_m"]),
-        "gps2": _vec(cfg.gps2_pos_m if ant else ref["gps2_m"]),
-        "probe": _vec(cfg.probe_pos_m if declared("probe_lever_arm") else ref["probe_m"]),
+        "gps1": _vec(cfg.gps1_pos_m + err["gps1"] if ant else ref["gps1_m"]),
+        "gps2": _vec(cfg.gps2_pos_m + err["gps2"] if ant else ref["gps2_m"]),
+        "probe": _vec(cfg.probe_pos_m + err["probe"] if declared("probe_lever_arm")
+                      else ref["probe_m"]),
     }
     probe = {
-        "a0_deg": float(cfg.a0_deg if declared("probe_alpha_offset") else ref["a0_deg"]),
-        "a1_deg": float(cfg.a1_deg),
-        "b0_deg": float(cfg.b0_deg if declared("probe_beta_offset") else ref["b0_deg"]),
-        "b1_deg": float(cfg.b1_deg),
-        "accel_roll_deg": float(cfg.accel_roll_deg),
+        "a0_deg": float(cfg.a0_deg + err["a0"] if declared("probe_alpha_offset")
+                        else ref["a0_deg"]),
+        "a1_deg": float(cfg.a1_deg * (1.0 + err["a1"])),
+        "b0_deg": float(cfg.b0_deg + err["b0"] if declared("probe_beta_offset")
+                        else ref["b0_deg"]),
+        "b1_deg": float(cfg.b1_deg * (1.0 + err["b1"])),
+        "accel_roll_deg": float(cfg.accel_roll_deg + err["accel_roll"]),
     }
     temperature: dict = {
-        "recovery": float(cfg.recovery if declared("recovery_factor") else ref["recovery"]),
-        "lambda_s": float(cfg.lambda_s),
+        "recovery": float(cfg.recovery + err["recovery"] if declared("recovery_factor")
+                          else ref["recovery"]),
+        "lambda_s": float(cfg.lambda_s * (1.0 + err["lambda_s"])),
     }
     if declared("housing_lag") and cfg.active("housing_lag"):
-        temperature["lambda_e"] = float(cfg.lambda_e)
-        temperature["alpha_housing"] = float(cfg.alpha_housing)
+        temperature["lambda_e"] = float(cfg.lambda_e * (1.0 + err["lambda_e"]))
+        temperature["alpha_housing"] = float(cfg.alpha_housing + err["alpha_housing"])
     model: dict = {}
     for name in EFFECTS:
         # An error of a declared value (a lever arm, a calibration offset, the recovery) is

@@ -23,6 +23,7 @@ from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S
 from processing.ingest.flights import gps_to_utc_datetime
 from processing.simulation.bus_writer import BusOptions, write_drive_flight, write_strays
 from processing.simulation.effects import EFFECTS, SensorConfig, declared_aircraft
+from processing.simulation.mismatch import draw_mismatch
 from processing.simulation.scenarios import make_truth
 from processing.simulation.sensors import simulate_sensors
 
@@ -91,19 +92,25 @@ def _sounding(truth, out: Path, flight_id: str) -> Path | None:
 
 def simulate(scenario: str, seed: int, out_dir: str | Path, effects: dict | None = None,
              undeclared: list[str] | None = None, bus: BusOptions | None = None,
-             start_gps_time_s: float | None = None) -> dict:
-    """Simulate one flight into ``out_dir`` (see module docstring); returns a summary."""
+             start_gps_time_s: float | None = None, mismatch: bool = False) -> dict:
+    """Simulate one flight into ``out_dir`` (see module docstring); returns a summary.
+
+    ``mismatch``: the processes the filters model and the declared configuration are drawn
+    per seed so that they differ from the filters' models and from the truth
+    (``processing.simulation.mismatch``); the draw goes into the truth's ``meta.json``.
+    """
     out = Path(out_dir)
     effects = dict(effects or {})
     undeclared = set(undeclared or [])
     unknown = undeclared - set(EFFECTS)
     if unknown:
         raise SimulationError(f"unknown effect(s) in --undeclared: {', '.join(sorted(unknown))}")
+    drawn = draw_mismatch(seed) if mismatch else None
     try:
-        truth = make_truth(scenario, seed, start_gps_time_s=start_gps_time_s)
+        truth = make_truth(scenario, seed, start_gps_time_s=start_gps_time_s, mismatch=drawn)
     except KeyError as exc:
         raise SimulationError(f"unknown scenario {scenario!r}") from exc
-    cfg = SensorConfig.from_effects(effects, seed)
+    cfg = SensorConfig.from_effects(effects, seed, mismatch=drawn)
     streams = simulate_sensors(truth, cfg)
     options = bus or BusOptions(seed=seed, logger_drift_ppm=cfg.logger_drift_ppm)
     drive = out / "drive"
@@ -128,6 +135,7 @@ def simulate(scenario: str, seed: int, out_dir: str | Path, effects: dict | None
         meta = {
             "scenario": scenario, "seed": seed, "flight_id": flight_id,
             "effects": effects, "undeclared": sorted(undeclared),
+            "mismatch": drawn.as_dict() if drawn else None,
             "sensor_config": _jsonable(cfg),
             "logger_clock": _jsonable(w.clock), "dropped_frames": w.dropped_frames,
             "files": [f.base for f in w.files],
@@ -144,7 +152,8 @@ def simulate(scenario: str, seed: int, out_dir: str | Path, effects: dict | None
                         "sounding": str(sounding) if sounding else None})
     aircraft = declared_aircraft(cfg, undeclared)
     (out / "aircraft.toml").write_text(tomli_w.dumps(aircraft))
-    return {"scenario": scenario, "seed": seed, "drive": str(drive), "flights": flights}
+    return {"scenario": scenario, "seed": seed, "drive": str(drive), "flights": flights,
+            "mismatch": drawn is not None}
 
 
 def _epochs(time_msg: pd.DataFrame) -> np.ndarray:

@@ -16,7 +16,12 @@ from datetime import UTC, datetime, timedelta
 import numpy as np
 
 from processing import frames
-from processing.simulation.atmosphere import Atmosphere
+from processing.simulation.atmosphere import (
+    TURBULENCE_SIGMA_BL_MS,
+    TURBULENCE_SIGMA_FT_MS,
+    Atmosphere,
+)
+from processing.simulation.mismatch import Mismatch
 from processing.simulation.trajectory import FlightPlan, fly
 from processing.simulation.truth import Truth
 
@@ -52,10 +57,13 @@ def make_truth(
     rate_hz: float = 100.0,
     start_gps_time_s: float | None = None,
     origin: tuple[float, float, float] | None = None,
+    mismatch: Mismatch | None = None,
 ) -> Truth:
     """Truth of scenario ``name`` (see SCENARIOS) for ``seed``, sampled at ``rate_hz``.
 
-    ``origin`` is (lat deg, lon deg, ellipsoidal height m) of the IMU on the runway.
+    ``origin`` is (lat deg, lon deg, ellipsoidal height m) of the IMU on the runway;
+    ``mismatch`` draws the turbulence intensity and scale and adds the mesoscale vertical
+    motion (``processing.simulation.mismatch``).
     """
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; choose from {sorted(SCENARIOS)}")
@@ -68,8 +76,7 @@ def make_truth(
         gravity_ms2=float(frames.normal_gravity(lat0, origin[2])),
     )
     _BUILDERS[name](plan)
-    atm_kwargs = {"turbulence_sigma_bl_ms": 1.0} if name == "turbulence_leg" else {}
-    atm = Atmosphere(seed, lat_rad=lat0, **atm_kwargs)
+    atm = Atmosphere(seed, lat_rad=lat0, **_atmosphere_kwargs(name, mismatch))
     table, extra = fly(
         plan, atm, rate_hz=rate_hz, origin_rad=(lat0, lon0, origin[2]), start_gps_time_s=start
     )
@@ -84,6 +91,21 @@ def make_truth(
         "description": SCENARIOS[name],
     }
     return Truth(table=table, rate_hz=rate_hz, scenario=name, seed=seed, atmosphere=atm, meta=meta)
+
+
+def _atmosphere_kwargs(name: str, mismatch: Mismatch | None) -> dict:
+    """Turbulence (strong on 'turbulence_leg') and, with mismatch, its drawn intensity and
+    scale and the mesoscale vertical motion."""
+    sigma_bl = 1.0 if name == "turbulence_leg" else TURBULENCE_SIGMA_BL_MS
+    if mismatch is None:
+        return {"turbulence_sigma_bl_ms": 1.0} if name == "turbulence_leg" else {}
+    f = mismatch.turbulence_sigma_scale
+    return {"turbulence_sigma_bl_ms": f * sigma_bl,
+            "turbulence_sigma_ft_ms": f * TURBULENCE_SIGMA_FT_MS,
+            "integral_length_m": mismatch.turbulence_length_m,
+            "mesoscale_w_rms_ms": mismatch.mesoscale_w_rms_ms,
+            "mesoscale_periods_s": mismatch.mesoscale_periods_s,
+            "mesoscale_phases_rad": mismatch.mesoscale_phases_rad}
 
 
 # ---------------------------------------------------------------------- plans

@@ -312,12 +312,30 @@ def _gps_epochs(k: _Kinematics, cfg: SensorConfig) -> np.ndarray:
 
 
 def _gps_lag(cfg: SensorConfig, n: int) -> np.ndarray:
-    """Lag of the GPS velocity at each epoch (s): OU around the mean, clipped to its range."""
+    """Lag of the GPS velocity at each epoch (s): OU around the mean, plus steps of random
+    sign at random epochs (``gps_lag_steps_per_h``, 0 by default), clipped to its range."""
     if cfg.gps_lag_mean_s == 0.0:
         return np.zeros(n)
+    dt = GPS_EPOCH_MS / 1000.0
     rng = _rng(cfg, "gps_lag")
-    wander = gauss_markov(rng, n, GPS_EPOCH_MS / 1000.0, cfg.gps_lag_sigma_s, cfg.gps_lag_tau_s)
-    return np.clip(cfg.gps_lag_mean_s + wander[:, 0], cfg.gps_lag_min_s, cfg.gps_lag_max_s)
+    wander = gauss_markov(rng, n, dt, cfg.gps_lag_sigma_s, cfg.gps_lag_tau_s)[:, 0]
+    if cfg.gps_lag_steps_per_h > 0.0:
+        srng = _rng(cfg, "gps_lag_steps")
+        step = srng.random(n) < cfg.gps_lag_steps_per_h * dt / 3600.0
+        wander = wander + np.cumsum(step * srng.choice([-1.0, 1.0], n)) * cfg.gps_lag_step_s
+    return np.clip(cfg.gps_lag_mean_s + wander, cfg.gps_lag_min_s, cfg.gps_lag_max_s)
+
+
+def coloured_noise(white: np.ndarray, sigma, rng: np.random.Generator, dt_s: float,
+                   tau_s: float, fraction: float) -> np.ndarray:
+    """Noise of std ``sigma`` from ``white`` (standard normals times sigma, shape (n, k)),
+    of which ``fraction`` of the variance is first-order Gauss-Markov with ``tau_s`` (drawn
+    from ``rng``); fraction 0 returns ``white`` itself, so the nominal draws stay."""
+    if fraction <= 0.0:
+        return white
+    n, k = white.shape
+    gm = gauss_markov(rng, n, dt_s, sigma, tau_s, k)
+    return np.sqrt(1.0 - fraction) * white + np.sqrt(fraction) * gm
 
 
 def _position_errors(cfg: SensorConfig, n: int) -> list[np.ndarray]:
@@ -446,19 +464,23 @@ def _epoch_geometry(k: _Kinematics, cfg: SensorConfig) -> _EpochGeometry:
     )
 
 
-def _board_navigation(k, cfg, geo: _EpochGeometry, r_b, n_b, pos_err, rng) -> dict:
+def _board_navigation(k, cfg, geo: _EpochGeometry, r_b, n_b, pos_err, rng, board=1) -> dict:
     """Reported (lagged, noisy) velocity and position of one antenna, with their truth."""
     n_ep = geo.te.size
     v_spline = k.spline(k.point_velocity_ned(r_b, n_b))
     v_lagged = v_spline(geo.te - geo.lag_s)
     sigma = np.array([cfg.gps_vel_noise_h_ms, cfg.gps_vel_noise_h_ms, cfg.gps_vel_noise_v_ms])
+    white = rng.standard_normal((n_ep, 3)) * sigma
+    v_err = coloured_noise(white, sigma, _rng(cfg, f"gps_vel_colour_{board}"),
+                           GPS_EPOCH_MS / 1000.0, cfg.gps_vel_tau_s,
+                           cfg.gps_vel_coloured_fraction)
     offset = k.spline(k.point_ned_offset(r_b, n_b))(geo.te)
     a_lat, a_lon, a_h = _ned_to_geodetic(geo.lat, geo.lon, geo.h, offset)
     r_lat, r_lon, r_h = _ned_to_geodetic(a_lat, a_lon, a_h, pos_err)
     return {
         "v_true": v_spline(geo.te),
         "v_lagged": v_lagged,
-        "v_rep": v_lagged + rng.standard_normal((n_ep, 3)) * sigma,
+        "v_rep": v_lagged + v_err,
         "offset": offset,
         "antenna": (a_lat, a_lon, a_h),
         "reported": (r_lat, r_lon, r_h),
@@ -530,8 +552,8 @@ def _board_frames(cfg, board, geo: _EpochGeometry, nav: dict, ph: dict, rng) -> 
             {
                 "bus_time_s": arrival + 3 * gap,
                 "height": h,
-                "hacc": np.full(n_ep, cfg.gps_pos_sigma_h_m),
-                "sacc": np.full(n_ep, 1.2 * cfg.gps_vel_noise_h_ms),
+                "hacc": np.full(n_ep, cfg.gps_reported_hacc_m or cfg.gps_pos_sigma_h_m),
+                "sacc": np.full(n_ep, cfg.gps_reported_sacc_ms or 1.2 * cfg.gps_vel_noise_h_ms),
             }
         ),
     }
@@ -612,7 +634,7 @@ def _gps(k: _Kinematics, cfg: SensorConfig):
     boards = ((1, cfg.gps1_pos_m, k.n_port), (2, cfg.gps2_pos_m, k.n_stbd))
     for board, r_b, n_b in boards:
         rng = _rng(cfg, f"gps_board_{board}")
-        nav = _board_navigation(k, cfg, geo, r_b, n_b, pos_err[board - 1], rng)
+        nav = _board_navigation(k, cfg, geo, r_b, n_b, pos_err[board - 1], rng, board)
         ph = _board_phase(cfg, board, geo, n_b, nav["offset"], rng)
         messages.update(_board_frames(cfg, board, geo, nav, ph, rng))
         parts.append(_board_truth(board, geo, nav, ph))
@@ -663,16 +685,23 @@ def _adp(k: _Kinematics, cfg: SensorConfig):
     mach = tas / np.sqrt(moist.gamma * moist.r_j_kg_k * temp_true)
     q_true = impact_pressure(p_true, mach, moist.gamma)
     alpha_deg, beta_deg = np.rad2deg(alpha), np.rad2deg(beta)
-    q = q_true + cfg.q_noise_pa * rng.standard_normal(n_m)
+    crng, dt_m = _rng(cfg, "adp_colour"), 1.0 / cfg.adp_rate_hz
+    tau_p, frac_p = cfg.pressure_tau_s, cfg.pressure_coloured_fraction
+
+    def noise(sigma: float) -> np.ndarray:
+        white = sigma * rng.standard_normal(n_m)
+        return coloured_noise(white[:, None], sigma, crng, dt_m, tau_p, frac_p)[:, 0]
+
+    q = q_true + noise(cfg.q_noise_pa)
     p_alpha = q_true * (alpha_deg - cfg.a0_deg) / cfg.a1_deg
     p_beta = q_true * (beta_deg - cfg.b0_deg) / cfg.b1_deg
-    p_alpha += cfg.p_flow_noise_pa * rng.standard_normal(n_m)
-    p_beta += cfg.p_flow_noise_pa * rng.standard_normal(n_m)
+    p_alpha += noise(cfg.p_flow_noise_pa)
+    p_beta += noise(cfg.p_flow_noise_pa)
     therm_grid = thermistor_response(k.dt, rec_grid, cfg.lambda_s, cfg.lambda_e, cfg.alpha_housing)
     therm_true_k = k.spline(therm_grid)(tsm)
     therm_c = therm_true_k - 273.15 + cfg.thermistor_noise_c * rng.standard_normal(n_m)
     rh = np.clip(np.interp(tsm, k.t, k.rh) + cfg.rh_noise_pct * rng.standard_normal(n_m), 0, 100)
-    static = p_true + cfg.static_noise_pa * rng.standard_normal(n_m)
+    static = p_true + noise(cfg.static_noise_pa)
     heater = np.where(temp_true < 278.15, STATUS_HEATER, 0)
     seq_m = _seq(n_m, int(rng.integers(0, 256)))
     press = pd.DataFrame(

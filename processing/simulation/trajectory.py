@@ -493,13 +493,14 @@ def _geodetic(lat0: float, lon0: float, h: np.ndarray, v_ne: np.ndarray, dt: flo
 
 
 def _wind_at_aircraft(atm: Atmosphere, c: _Commands, height: np.ndarray) -> np.ndarray:
-    """True wind (N, 3) NED: mean profile plus the frozen gusts rotated from track axes."""
+    """True wind (N, 3) NED: mean profile plus the frozen gusts rotated from track axes,
+    plus the atmosphere's mesoscale vertical motion."""
     gust = atm.turbulence_along_path(c.path_m, height)  # along track, to starboard, up
     ct, st = np.cos(c.track), np.sin(c.track)
     wind = atm.mean_wind_ned(height)
     wind[:, 0] += gust[:, 0] * ct - gust[:, 1] * st
     wind[:, 1] += gust[:, 0] * st + gust[:, 1] * ct
-    wind[:, 2] -= gust[:, 2]
+    wind[:, 2] -= gust[:, 2] + atm.mesoscale_up_ms(c.t)
     return wind
 
 
