@@ -86,6 +86,7 @@ The per-sample loop is compiled by numba (``@njit(cache=True)``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -306,6 +307,97 @@ def process_noise(opts: Filter1Options, ix, n) -> np.ndarray:
         "gps_lag": opts.gps_lag_rw_s_per_sqrt_s,
     }
     return _diag_blocks(opts, ix, n, q) ** 2
+
+
+# ----------------------------------------------------------------------------- kernel records
+class KernelParams(NamedTuple):
+    """Scalar settings of the kernel (from :class:`Filter1Options`)."""
+
+    meas_mode: int  # MEAS_MODES value
+    record: bool
+    fixed_gps_lag_s: float
+    vel_sigma_floor_ms: float
+    vertical_factor: float
+    flex_vertical_sigma_ms: float
+    position_interval_s: float
+    position_corr_time_s: float
+    max_consecutive_rejects: int
+
+
+class KernelImu(NamedTuple):
+    """IMU samples: times (s), gyro rates (rad/s) and specific force (m/s^2), (N, 3)."""
+
+    t_s: np.ndarray
+    gyro_rads: np.ndarray
+    accel_ms2: np.ndarray
+
+
+class KernelEpochs(NamedTuple):
+    """GPS epochs and attitude fixes (M epochs, 2 boards), from ``_epoch_arrays``."""
+
+    t_s: np.ndarray  # (M,)
+    vel_ms: np.ndarray  # (2, M, 3) antenna velocity, NED
+    vel_sigma_ms: np.ndarray  # (2, M, 3) its reported accuracy
+    vel_ok: np.ndarray  # (2, M) bool
+    pos: np.ndarray  # (M, 3) mean antenna lat (rad), lon (rad), height (m)
+    pos_sigma_m: np.ndarray  # (M, 3) NED
+    pos_ok: np.ndarray  # (M,) bool
+    pos_lever_m: np.ndarray  # (M, 3) mean lever arm of the boards used, body
+    fix_z: np.ndarray  # (M, 4) roll, heading, filter 2's pitch, d heading / d pitch (rad)
+    fix_sigma: np.ndarray  # (M, 2) rad
+    fix_ok: np.ndarray  # (M,) bool
+    antenna_m: np.ndarray  # (2, 3) antenna positions, body
+
+
+class KernelNavOut(NamedTuple):
+    """Per IMU sample: nominal position, velocity, quaternion and rates (filled)."""
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    wib: np.ndarray
+    wnb: np.ndarray
+
+
+class KernelEpochOut(NamedTuple):
+    """Per epoch: what the smoother, the tables and the report read (filled)."""
+
+    k: np.ndarray
+    x: np.ndarray
+    p: np.ndarray
+    dt: np.ndarray
+    qx: np.ndarray
+    phi: np.ndarray
+    nom: np.ndarray
+    nu: np.ndarray
+    sd: np.ndarray
+    nis: np.ndarray
+    dof: np.ndarray
+    flag: np.ndarray
+    acc: np.ndarray
+    att: np.ndarray
+    rate: np.ndarray
+
+
+class KernelRecord(NamedTuple):
+    """Per epoch H, R, innovation, row count and Q_d (``record``; one dummy row otherwise)."""
+
+    h: np.ndarray
+    r: np.ndarray
+    z: np.ndarray
+    m: np.ndarray
+    q: np.ndarray
+
+
+def _epoch_out(mep: int, n: int) -> KernelEpochOut:
+    return KernelEpochOut(
+        k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
+        dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
+        nom=np.zeros((mep, 19)), nu=np.full((mep, 11), np.nan), sd=np.full((mep, 5), np.nan),
+        nis=np.zeros(mep), dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
+        acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
 
 
 # ----------------------------------------------------------------------------- kernel parts
@@ -626,23 +718,29 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
-            ep_t, ep_v, ep_sv, ep_vok, ep_pos, ep_psig, ep_pok, ep_pr, fx_z, fx_sig, fx_ok, r_ant,
-            o_lat, o_lon, o_h, o_v, o_q, o_wib, o_wnb,
-            e_k, e_x, e_p, e_dt, e_qx, e_phi, e_nom, e_nu, e_sd, e_nis, e_dof, e_flag, e_acc,
-            e_att, e_rate,
-            r_h, r_r, r_z, r_m, r_q):
+def _kernel(imu, k0, init, p0, qc, ix, par, gate, ep, o, e, r):
     """The filter loop over IMU samples k0..N-1 (see the module docstring).
 
-    ``sw``: [meas_mode, record]; ``par``: [fixed_lag_s, floor_ms, vertical_factor,
-    flex_sigma_ms, position_interval_s, pos_corr_time_s, (unused), max_rejects];
+    ``imu`` (:class:`KernelImu`), ``ep`` (:class:`KernelEpochs`) and ``par``
+    (:class:`KernelParams`) are the inputs; ``o`` (:class:`KernelNavOut`), ``e``
+    (:class:`KernelEpochOut`) and ``r`` (:class:`KernelRecord`) are filled in place;
     ``init``: lat, lon, h, vn, ve, vd, q0..q3, lag.
     """
+    t, gyro, accel = imu.t_s, imu.gyro_rads, imu.accel_ms2
+    ep_t, ep_v, ep_sv, ep_vok = ep.t_s, ep.vel_ms, ep.vel_sigma_ms, ep.vel_ok
+    ep_pos, ep_psig, ep_pok, ep_pr = ep.pos, ep.pos_sigma_m, ep.pos_ok, ep.pos_lever_m
+    fx_z, fx_sig, fx_ok, r_ant = ep.fix_z, ep.fix_sigma, ep.fix_ok, ep.antenna_m
+    o_lat, o_lon, o_h, o_v, o_q, o_wib, o_wnb = o.lat, o.lon, o.h, o.v, o.q, o.wib, o.wnb
+    e_k, e_x, e_p, e_dt, e_qx, e_phi, e_nom = e.k, e.x, e.p, e.dt, e.qx, e.phi, e.nom
+    e_nu, e_sd, e_nis, e_dof, e_flag = e.nu, e.sd, e.nis, e.dof, e.flag
+    e_acc, e_att, e_rate = e.acc, e.att, e.rate
+    r_h, r_r, r_z, r_m, r_q = r.h, r.r, r.z, r.m, r.q
     n = p0.shape[0]
     ia, iv, ip, ibg, img, iba, ima, il = ix[0], ix[1], ix[2], ix[3], ix[4], ix[5], ix[6], ix[7]
-    mode, record = sw[0], sw[1]
-    fixed_lag, floor, vfac, flex_sig = par[0], par[1], par[2], par[3]
-    pos_dt, pos_tau, max_rej = par[4], par[5], int(par[7])
+    mode, record = par.meas_mode, par.record
+    fixed_lag, floor, vfac = par.fixed_gps_lag_s, par.vel_sigma_floor_ms, par.vertical_factor
+    flex_sig, pos_dt = par.flex_vertical_sigma_ms, par.position_interval_s
+    pos_tau, max_rej = par.position_corr_time_s, par.max_consecutive_rejects
     lat, lon, h = init[0], init[1], init[2]
     vel = (init[3], init[4], init[5])
     qnb = (init[6], init[7], init[8], init[9])
@@ -1149,7 +1247,7 @@ def align(inputs: FilterInputs, opts: Filter1Options) -> Alignment:
 
 # ----------------------------------------------------------------------------- epochs
 def _epoch_arrays(inputs: FilterInputs, opts: Filter1Options, attitude_fix):
-    """Kernel arrays of the GPS epochs (and attitude fixes aligned to them)."""
+    """Kernel record of the GPS epochs (and attitude fixes aligned to them)."""
     gps = inputs.gps
     mep = gps.t_s.size
     vok = (gps.fix >= 3) & np.all(np.isfinite(gps.vel_ned), axis=2)
@@ -1192,11 +1290,9 @@ def _epoch_arrays(inputs: FilterInputs, opts: Filter1Options, attitude_fix):
             fsig[ii[use], 1] = given[use]
         fok[ii] = np.all(np.isfinite(fz[ii]), axis=1) & np.all(fsig[ii] > 0, axis=1)
         n_fix = int(fok.sum())
-    return dict(ep_t=gps.t_s.astype(float), ep_v=np.ascontiguousarray(vel),
-                ep_sv=np.ascontiguousarray(sv), ep_vok=np.ascontiguousarray(vok),
-                ep_pos=np.ascontiguousarray(pos), ep_psig=np.ascontiguousarray(psig),
-                ep_pok=pok, ep_pr=np.ascontiguousarray(pr), fx_z=fz, fx_sig=fsig,
-                fx_ok=fok), n_fix
+    c = np.ascontiguousarray
+    return KernelEpochs(gps.t_s.astype(float), c(vel), c(sv), c(vok), c(pos), c(psig), pok,
+                        c(pr), fz, fsig, fok, c(inputs.antenna_m, dtype=float)), n_fix
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -1352,37 +1448,27 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
     al = align(inputs, opts)
     imu = inputs.imu
     ep, n_fix = _epoch_arrays(inputs, opts, attitude_fix)
-    nt, mep = imu.t_s.size, ep["ep_t"].size
+    nt, mep = imu.t_s.size, ep.t_s.size
     lag0 = opts.initial_gps_lag_s if opts.gps_lag else opts.fixed_gps_lag_s
     init = np.concatenate([[al.lat_rad, al.lon_rad, al.height_m], al.v_ned,
                            sd.dcm_to_quaternion(al.c_nb), [lag0]])
     p0 = initial_covariance(opts, ix, n, al.heading_sigma_deg)
     qc = process_noise(opts, ix, n)
     mode = MEAS_MODES[opts.effective_mode()]
-    sw = np.array([mode, int(opts.record)], dtype=np.int64)
-    par = np.array([opts.fixed_gps_lag_s, opts.vel_sigma_floor_ms, opts.vertical_factor,
-                    opts.flex_vertical_sigma_ms, opts.position_interval_s,
-                    opts.position_corr_time_s, 1.0, float(opts.max_consecutive_rejects)])
-    o = {k: np.full(nt, np.nan) for k in ("lat", "lon", "h")}
-    o.update(v=np.full((nt, 3), np.nan), q=np.full((nt, 4), np.nan),
-             wib=np.full((nt, 3), np.nan), wnb=np.full((nt, 3), np.nan))
-    e = dict(k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
-             dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
-             nom=np.zeros((mep, 19)),
-             nu=np.full((mep, 11), np.nan), sd=np.full((mep, 5), np.nan), nis=np.zeros(mep),
-             dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
-             acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
+    par = KernelParams(mode, bool(opts.record), float(opts.fixed_gps_lag_s),
+                       float(opts.vel_sigma_floor_ms), float(opts.vertical_factor),
+                       float(opts.flex_vertical_sigma_ms), float(opts.position_interval_s),
+                       float(opts.position_corr_time_s), int(opts.max_consecutive_rejects))
+    o = KernelNavOut(np.full(nt, np.nan), np.full(nt, np.nan), np.full(nt, np.nan),
+                     np.full((nt, 3), np.nan), np.full((nt, 4), np.nan),
+                     np.full((nt, 3), np.nan), np.full((nt, 3), np.nan))
+    eo = _epoch_out(mep, n)
     nr = mep if opts.record else 1
-    r = dict(h=np.zeros((nr, _MAX_ROWS, n)), r=np.zeros((nr, _MAX_ROWS)),
-             z=np.zeros((nr, _MAX_ROWS)), m=np.zeros(nr, np.int64), q=np.zeros((nr, n, n)))
-    _kernel(imu.t_s, imu.gyro_rads, imu.accel_ms2, al.k0, init, p0, qc, ix, sw, par,
-            _gates(opts.gate_probability), ep["ep_t"], ep["ep_v"], ep["ep_sv"], ep["ep_vok"],
-            ep["ep_pos"], ep["ep_psig"], ep["ep_pok"], ep["ep_pr"], ep["fx_z"], ep["fx_sig"],
-            ep["fx_ok"], np.ascontiguousarray(inputs.antenna_m, dtype=float),
-            o["lat"], o["lon"], o["h"], o["v"], o["q"], o["wib"], o["wnb"],
-            e["k"], e["x"], e["p"], e["dt"], e["qx"], e["phi"], e["nom"], e["nu"], e["sd"],
-            e["nis"], e["dof"], e["flag"], e["acc"], e["att"], e["rate"],
-            r["h"], r["r"], r["z"], r["m"], r["q"])
+    ro = KernelRecord(np.zeros((nr, _MAX_ROWS, n)), np.zeros((nr, _MAX_ROWS)),
+                      np.zeros((nr, _MAX_ROWS)), np.zeros(nr, np.int64), np.zeros((nr, n, n)))
+    imu_rec = KernelImu(imu.t_s, imu.gyro_rads, imu.accel_ms2)
+    _kernel(imu_rec, al.k0, init, p0, qc, ix, par, _gates(opts.gate_probability), ep, o, eo, ro)
+    o, e, r = o._asdict(), eo._asdict(), ro._asdict()
     k0 = al.k0
     # the first sample carries no interval: give it the rates of the first interval
     for key in ("wib", "wnb"):
@@ -1394,7 +1480,7 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
             e[key] = e[key][used]
         if opts.record:
             r = {key: val[used] for key, val in r.items()}
-    ep_t = ep["ep_t"][used]
+    ep_t = ep.t_s[used]
     model = sample_sensor_model(e["nom"], e["k"], k0, nt, lag0)
     table = nav_table(imu.t_s[k0:], o["lat"][k0:], o["lon"][k0:], o["h"][k0:], o["v"][k0:],
                       o["q"][k0:], o["wnb"][k0:], model)
