@@ -2,8 +2,11 @@
 
 Two simulated flights (module fixtures): ``short`` (seed 1, ~4 min airborne, one 30 deg orbit)
 for the algebra checks and the stage, ``calibration`` (seed 3, ~25 min: reciprocal legs with
-sideslips, orbits at 15/30/45 deg both ways, speed changes) for the accuracy figures, every
-effect at its default. Errors are taken after the first 60 s of logged flight (convergence).
+sideslips, orbits at 15/30/45 deg both ways, speed changes) for the accuracy figures. The
+calibration flight runs on a mismatch variant (``simulate(..., mismatch=True)``): the lag
+process, the GPS velocity and position error colours, the IMU noise levels and the declared
+positions differ from the filter's models, and its GPS lag averages 110 ms, away from the
+filter's 70 ms prior. Errors are taken after the first 60 s of logged flight (convergence).
 """
 
 from __future__ import annotations
@@ -36,9 +39,14 @@ class Flight:
     params: pd.Series
 
 
-def _flight(tmp_path_factory, scenario: str, seed: int) -> Flight:
+#: True mean GPS lag of the calibration flight (ms): 0.8 prior sigma from the 70 ms prior.
+CAL_LAG_MS = 110.0
+
+
+def _flight(tmp_path_factory, scenario: str, seed: int, effects=None,
+            mismatch: bool = False) -> Flight:
     out = tmp_path_factory.mktemp(f"{scenario}{seed}")
-    simulate(scenario, seed, out)
+    simulate(scenario, seed, out, effects, mismatch=mismatch)
     cfg = load_aircraft(out / "aircraft.toml")
     fl = ingest([out / "drive"]).flights[0]
     tdir = next((out / "truth").iterdir())
@@ -55,7 +63,7 @@ def short(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cal(tmp_path_factory):
-    return _flight(tmp_path_factory, "calibration", 3)
+    return _flight(tmp_path_factory, "calibration", 3, {"gps_lag": CAL_LAG_MS}, mismatch=True)
 
 
 @pytest.fixture(scope="module")
@@ -200,24 +208,29 @@ def test_alignment_in_motion(short):
 
 
 def test_velocity_and_attitude_vs_truth(cal, cal_run):
-    """Calibration flight, all effects on, no filter 2.
+    """Calibration flight (mismatch variant), all effects on, no filter 2.
 
-    Bounds, with the measured values they guard (seed 3): forward horizontal velocity
-    < 0.03 m/s RMS (0.019), vertical < 0.02 (0.011); smoothed horizontal < 0.015 (0.008),
-    vertical < 0.01 (0.005): GPS velocity noise is 2.5 cm/s per antenna. Roll < 0.05 deg
-    (0.028 forward, 0.008 smoothed). Heading < 0.15 deg forward (0.106), < 0.1 smoothed
-    (0.075): heading is seen only through horizontal accelerations. Pitch < 0.15 deg (0.10):
-    the simulator's 1-mrad accelerometer cross-axis angles include a rotation of the
-    accelerometer triad against the gyro (body) frame, to which velocity matching is nearly
-    blind in 25 min; the same flight without accelerometer cross-axis gives 0.02 deg.
+    Velocity: forward horizontal < 0.03 m/s RMS, vertical < 0.02; smoothed < 0.015 and
+    0.01: the GPS velocity noise is a few cm/s per antenna and epoch. Attitude, with the
+    tolerances of the nominal simulator widened for what the mismatch variant changes (the
+    figures are printed by ``python -m validation.navigation``): roll < 0.08 deg (was 0.05)
+    and pitch < 0.2 deg (was 0.15), because the declared antenna positions are now off by
+    about a centimetre per axis (a centimetre of height difference over the 18 m baseline is
+    0.03 deg of roll) and the vertical rows carry the paper's 0.25 m/s flex allowance, which
+    weights the vertical velocity less than the simulator's stiffer wing would allow; pitch
+    also sees the accelerometer triad's rotation against the gyro frame, to which velocity
+    matching is nearly blind in 25 min. Heading < 0.25 deg forward (was 0.15) and < 0.15
+    smoothed (was 0.1): heading is seen only through horizontal accelerations, and the
+    variant's GPS velocity noise is partly Gauss-Markov over seconds, so the 5 Hz epochs
+    carry fewer independent samples of it than the filter's white-noise model assumes.
     """
     fwd, sm = cal_run
     ef, es = _errors(fwd.table, cal.truth), _errors(sm.table, cal.truth)
     assert ef["vh"] < 0.03 and ef["vd"] < 0.02
     assert es["vh"] < 0.015 and es["vd"] < 0.01
-    assert ef["roll"] < 0.05 and es["roll"] < 0.05
-    assert ef["pitch"] < 0.15 and es["pitch"] < 0.15
-    assert ef["heading"] < 0.15 and es["heading"] < 0.1
+    assert ef["roll"] < 0.08 and es["roll"] < 0.08
+    assert ef["pitch"] < 0.2 and es["pitch"] < 0.2
+    assert ef["heading"] < 0.25 and es["heading"] < 0.15
     assert es["vh"] < 0.7 * ef["vh"]  # the smoother must earn its keep
 
 
@@ -241,23 +254,62 @@ def test_sensor_biases_vs_simulator(cal, cal_run):
 
 
 def test_gps_lag_estimate(cal, cal_run):
-    """Mean lag estimate (after 60 s) within 5 ms of the truth's mean lag (Eq. 28)."""
-    est = cal_run[0].report["gps_lag_ms"]["mean"]
-    true = cal.extra["gps_lag"]["lag_s"].mean() * 1e3
-    assert abs(est - true) < 5.0
+    """The lag state leaves its prior and finds the truth (Eq. 28).
+
+    The true lag averages 110 ms, 40 ms (0.8 prior sigma) from the 70 ms prior, and wanders
+    by the mismatch draw's process. Mean estimate after the first 60 s within 5 ms of the
+    true mean: in the orbits the 7-10 m/s^2 of centripetal acceleration turns each ms of lag
+    into about 1 cm/s of velocity, seen by two antennas at 2.5-4 cm/s noise every 200 ms,
+    so a few minutes of turns pin the mean to about a millisecond; 5 ms leaves room for the
+    coloured GPS velocity noise. The estimate must have moved: at least 30 ms from the prior
+    (three quarters of the way), and the last estimate within 10 ms of the truth then."""
+    rep = cal_run[0].report["gps_lag_ms"]
+    lag = cal.extra["gps_lag"]
+    true = lag["lag_s"].mean() * 1e3
+    assert abs(true - CAL_LAG_MS) < 15.0  # the flight is what this test is about
+    assert abs(rep["mean"] - true) < 5.0
+    assert abs(rep["mean"] - 70.0) > 30.0
+    t_end = cal_run[0].epochs["gps_time_s"].iloc[-1]
+    true_end = np.interp(t_end, lag["epoch_gps_time_s"], lag["lag_s"]) * 1e3
+    assert abs(rep["final"] - true_end) < 10.0
+
+
+def test_gps_lag_state_moves_from_the_prior(cal, cal_run):
+    """The lag state starts at the prior and moves to the truth: in the first minute it
+    is still near 70 ms, at the end it is where the truth is. A state that never moved (a
+    lag estimate stuck at its prior, as on a flight whose lag equals the prior) fails."""
+    ep = cal_run[0].epochs
+    t = ep["gps_time_s"].to_numpy()
+    est = ep["gps_lag_s"].to_numpy() * 1e3
+    assert abs(est[0] - 70.0) < 5.0  # one update from the prior
+    late = t > t[0] + 300.0
+    lag = cal.extra["gps_lag"]
+    true_late = np.interp(t[late], lag["epoch_gps_time_s"], lag["lag_s"]) * 1e3
+    # after five minutes the estimate is nearer the truth than the prior at 95 % of epochs
+    nearer = np.abs(est[late] - true_late) < np.abs(est[late] - 70.0)
+    assert np.mean(nearer) > 0.95
+    assert np.ptp(est) > 30.0
 
 
 def test_innovations_consistent(cal_run):
-    """NIS mean per degree of freedom near 1 (0.8-1.3; measured 1.13, the flexure's
-    vertical velocity is not white), and the gate rejects few epochs (< 5 %)."""
+    """The filter stays consistent on processes it does not model exactly (the mismatch
+    variant: coloured GPS velocity noise, a lag with steps, other IMU noise levels).
+
+    Horizontal innovations normalised by their predicted std have a std of 0.7-1.3 (a
+    filter whose noise model were off by a factor 1.3 in sigma, or whose states had
+    diverged, leaves this band); the vertical one may be smaller (0.3-1.3): the vertical
+    rows carry the paper's 0.25 m/s wing-flex allowance, more than the simulator's stiffer
+    wing moves the antennas, so the vertical is conservative, never overconfident. The NIS
+    per degree of freedom is 0.5-1.3 for the same reason (it was 0.8-1.3 with a flex
+    allowance tuned to the simulator's wing), and the gate rejects few epochs (< 5 %)."""
     fwd = cal_run[0]
     inn = fwd.innovations[fwd.innovations["used"]]
     ratio = np.mean(inn["nis"] / inn["nis_dof"])
-    assert 0.8 < ratio < 1.3
+    assert 0.5 < ratio < 1.3
     assert fwd.report["epochs_rejected_gate"] < 0.05 * fwd.report["epochs"]
-    for ax in "ne":
+    for ax, lo in (("n", 0.7), ("e", 0.7), ("d", 0.3)):
         z = inn[f"innovation_{ax}_ms"] / inn[f"predicted_std_{ax}_ms"]
-        assert 0.7 < np.std(z) < 1.3
+        assert lo < np.std(z) < 1.3
 
 
 def test_extension_switches(cal, cal_run):

@@ -58,21 +58,17 @@ Measurements at each GPS epoch t_n (processed at the first IMU sample t_k >= t_n
     vertical rows are replaced by their half-sum (which carries the flexure variance) and
     half-difference (which does not), keeping the scalar updates exact.
 
-  ``dual`` is the default, chosen by measurement (``validation/navigation.py``, calibration
-  flight seed 3, all effects on): horizontal velocity error 0.018 m/s forward / 0.0085 m/s
-  smoothed against 0.026 / 0.013 for ``rigid`` and 0.076 / 0.048 for ``average``; heading
-  0.109 / 0.071 deg against 0.102 / 0.067 (``rigid``), i.e. the same within the scatter of
-  a nearly unobservable state. ``rigid`` takes roll and yaw rate from 2.5 cm/s GPS noise
-  over an 18 m baseline (0.1 deg/s per epoch) where the gyros are a hundred times better,
-  and it needs both boards at every epoch; ``dual`` uses the gyro rates and keeps working
-  on one antenna when the other is masked in a turn.
+  ``dual`` is the default: ``rigid`` takes roll and yaw rate from a few cm/s of GPS noise
+  over an 18 m baseline (about 0.1 deg/s per epoch) where the gyros are a hundred times
+  better, and it needs both boards at every epoch; ``dual`` uses the gyro rates and keeps
+  working on one antenna when the other is masked in a turn. ``python -m
+  validation.navigation`` prints the three side by side.
 
 * position (optional, 1 Hz): the mean antenna position less the mean lever arm. Its metre-
   level errors are correlated over minutes, so it is given the variance of white noise with
-  the same low-frequency spectrum (``2 sigma^2 tau / interval``): it ties the position to GPS
-  without pretending to more. Measured on the calibration flight: the vertical velocity is
-  unchanged with or without it (0.005 m/s smoothed), the height of the product is 0.36 m RMS
-  from the truth with it and 5.9 m without, so it is on by default.
+  the same low-frequency spectrum (``2 sigma^2 tau / interval``, ``tau`` the declared
+  ``position_corr_time_s``): it ties the position (and the height of the product) to GPS
+  without pretending to more; ``validation.navigation`` prints the errors with and without.
 * attitude fixes from filter 2 (optional): roll and heading at the epoch.
 
 Measurement noise: the receiver's own speed accuracy ``sacc_ms`` (floored), vertical times
@@ -128,12 +124,33 @@ AIRBORNE_TRACK_SIGMA_DEG = 25.0
 
 @dataclass
 class Filter1Options:
-    """Switches and tuning of filter 1 (units in the names).
+    """Switches and tuning of filter 1 (units in the names); every field is a setting of
+    the aircraft's ``[imu]`` table.
 
     The extension switches follow the effect names of spec/interface.md; build them from an
-    aircraft configuration with :meth:`from_config`. Noise defaults are those of the MEMS
-    class of IMU the reference installation carries (0.3 deg/sqrt(h) angle random walk,
-    0.06 m/s/sqrt(h) velocity random walk, turn-on biases of tens of deg/h and a few mg).
+    aircraft configuration with :meth:`from_config`. The noise defaults are what a user of
+    the equipment class declares from its data sheets and the paper, not a simulator's
+    processes:
+
+    * gyro angle random walk 0.4 deg/sqrt(h): MEMS IMUs of this class specify 0.2-0.3
+      deg/sqrt(h); the airframe's vibration adds to it. Velocity random walk 0.1 m/s/sqrt(h)
+      (data sheets 0.03-0.1, same reasoning).
+    * turn-on biases 60 deg/h and 6 mg (1 sigma, data-sheet turn-on and temperature ranges
+      of 10-100 deg/h and 1-10 mg); in-run drift as random walks of 0.3 deg/h/sqrt(s) and
+      2e-3 mg/sqrt(s) (bias instability of some deg/h and tenths of a mg over an hour);
+      cross-axis 2 mrad (uncalibrated triads are aligned to about 0.1 deg).
+    * GPS velocity lag (Eq. 28): prior 70 +- 50 ms (the paper's Fig. 8: mean 70 ms, range
+      40-120 ms); a random walk of 1.3e-3 s/sqrt(s) lets it move about 10 ms in a minute,
+      which the receiver's filtering can do with the dynamics.
+    * GPS velocity noise: the receiver's reported speed accuracy, floored at 2 cm/s, the
+      vertical twice the horizontal (a GPS geometry ratio of 1.5-2).
+    * GPS position errors correlated over ``position_corr_time_s`` = 600 s: stand-alone
+      position errors (ionosphere, troposphere, orbits and clocks) decorrelate over ten
+      minutes to an hour; the longer time is the cautious choice (it weights the position
+      less); the vertical accuracy 1.7 x the reported horizontal.
+    * wing flexure at the antennas, when the wing's flex is modelled: the half-sum vertical
+      row carries ``wing_flex_vertical_sigma_ms`` = 0.25 m/s, the flex vertical velocity the
+      paper removes at the wing tip (section 8).
     """
 
     gyro_bias: bool = True
@@ -147,8 +164,8 @@ class Filter1Options:
     fixed_gps_lag_s: float = 0.0  # lag applied (not estimated) when gps_lag is off
     initial_gps_lag_s: float = 0.07
     initial_gps_lag_sigma_s: float = 0.05
-    gps_lag_rw_s_per_sqrt_s: float = 2.7e-3  # OU of 15 ms over 60 s: sqrt(2 s^2 / tau)
-    gyro_arw_deg_sqrt_h: float = 0.3
+    gps_lag_rw_s_per_sqrt_s: float = 1.3e-3
+    gyro_arw_deg_sqrt_h: float = 0.4
     accel_vrw_ms_sqrt_h: float = 0.1
     gyro_bias_sigma_deg_h: float = 60.0
     gyro_bias_rw_deg_h_sqrt_s: float = 0.3
@@ -166,9 +183,11 @@ class Filter1Options:
     init_position_sigma_m: float = 5.0
     vel_sigma_floor_ms: float = 0.02
     vertical_factor: float = 2.0
+    #: flexure variance of the vertical rows actually used (set by from_config)
     flex_vertical_sigma_ms: float = 0.0
+    wing_flex_vertical_sigma_ms: float = 0.25
     position_interval_s: float = 1.0
-    position_corr_time_s: float = 300.0
+    position_corr_time_s: float = 600.0
     vertical_position_factor: float = 1.7
     gate_probability: float = 1e-4
     max_consecutive_rejects: int = 5
@@ -187,7 +206,6 @@ class Filter1Options:
             accel_cross_axis=config.models("accel_cross_axis"),
             gps_lag=config.models("gps_lag"),
             antenna_lever_arm=config.models("antenna_lever_arm"),
-            flex_vertical_sigma_ms=0.12 if config.models("wing_flex") else 0.0,
         )
         # An aircraft's own IMU grade (an [imu] table of option names) replaces the defaults.
         unknown = set(config.imu) - {f.name for f in fields(cls)}
@@ -195,6 +213,9 @@ class Filter1Options:
             raise ConfigError(f"{config.source}: [imu] has unknown option(s) "
                               f"{', '.join(sorted(unknown))}")
         opts = replace(opts, **config.imu)
+        if "flex_vertical_sigma_ms" not in config.imu:
+            opts = replace(opts, flex_vertical_sigma_ms=opts.wing_flex_vertical_sigma_ms
+                           if config.models("wing_flex") else 0.0)
         known = config.known("gps_lag")
         if known and "ms" in known:
             opts = replace(opts, gps_lag=False, fixed_gps_lag_s=float(known["ms"]) / 1e3)

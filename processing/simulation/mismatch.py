@@ -76,7 +76,7 @@ class Mismatch:
     mesoscale_w_rms_ms: float
     mesoscale_periods_s: tuple
     mesoscale_phases_rad: tuple
-    #: declaration errors (declared minus true): positions N(0, 2 cm) per axis
+    #: declaration errors (declared minus true): antennas N(0, 1 cm), probe N(0, 2 cm) per axis
     gps1_error_m: tuple
     gps2_error_m: tuple
     probe_error_m: tuple
@@ -99,9 +99,11 @@ class Mismatch:
 def draw_mismatch(seed: int) -> Mismatch:
     """The mismatch draw of ``seed`` (module docstring); the same seed gives the same draw.
 
-    Position errors: antennas and probe head located by a tape-and-plumb-line survey of the
-    airframe are good to one or two centimetres. Flow angles: A0 and B0 calibrated in flight
-    (reciprocal legs, pitch and yaw oscillations) to a few hundredths of a degree; the
+    Position errors: antenna phase centres surveyed on the airframe (total station, plus the
+    antenna's phase-centre offset) are good to about a centimetre per axis; the probe head's
+    reference point (the pressure ports' centre) to about two. Flow angles: A0 and B0
+    calibrated in flight (reciprocal legs, pitch and yaw oscillations) to a few hundredths
+    of a degree; the
     sensitivities to about a per cent. The probe accelerometer's roll is an inclinometer
     measurement of the mounting (tenths of a degree). Thermistor and housing constants from a
     wind tunnel or a previous calibration flight carry a few to ten per cent; the recovery
@@ -135,8 +137,8 @@ def draw_mismatch(seed: int) -> Mismatch:
         mesoscale_w_rms_ms=float(u(0.02, 0.05)),
         mesoscale_periods_s=tuple(float(x) for x in u(300.0, 1800.0, 3)),
         mesoscale_phases_rad=tuple(float(x) for x in u(0.0, 2.0 * np.pi, 3)),
-        gps1_error_m=vec(0.02),
-        gps2_error_m=vec(0.02),
+        gps1_error_m=vec(0.01),
+        gps2_error_m=vec(0.01),
         probe_error_m=vec(0.02),
         a0_error_deg=float(rng.normal(0.0, 0.05)),
         b0_error_deg=float(rng.normal(0.0, 0.05)),
