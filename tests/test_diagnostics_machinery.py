@@ -153,12 +153,21 @@ def test_false_alarm_rate_on_clean_data_stays_within_alpha():
     assert alarms <= 5
 
 
-def stream_tests_tests_report_nis_and_whiteness():
-    chain = ToyChain(toy_data(9, 0.1, 0.0))
-    run = chain.run(ToyConfig())
-    t = stream_tests(run.streams["velocity"])
-    assert t["nis"]["mean_nis"] > 1.0
-    assert t["components"]["v"]["ljung_box"]["p_value"] < 1e-3
+def test_stream_tests_report_nis_and_whiteness():
+    """The residual tests tell a consistent filter from one missing an effect, on the same
+    data. Clean (no lag): the mean NIS of 2400 scalar innovations is within 0.85-1.15 of its
+    expected 1 (chi-square(2400)/2400 has a std of 0.03; the toy's bias state settling in
+    the first minute adds a few per cent) and Ljung-Box does not reject whiteness at 1 %.
+    With an undeclared 100 ms lag the innovations carry the acceleration: the mean NIS is
+    above 2 and both tests reject at p < 1e-6."""
+    clean = stream_tests(ToyChain(toy_data(9, 0.0, 0.0)).run(ToyConfig()).streams["velocity"])
+    assert clean["samples"] == 2400
+    assert 0.85 < clean["nis"]["mean_nis"] < 1.15
+    assert clean["components"]["v"]["ljung_box"]["p_value"] > 0.01
+    lagged = stream_tests(ToyChain(toy_data(9, 0.1, 0.0)).run(ToyConfig()).streams["velocity"])
+    assert lagged["nis"]["mean_nis"] > 2.0
+    assert lagged["nis"]["p_value"] < 1e-6
+    assert lagged["components"]["v"]["ljung_box"]["p_value"] < 1e-6
 
 
 def test_values_found_first_are_re_estimated_when_a_second_effect_joins():
