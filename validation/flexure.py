@@ -1,11 +1,11 @@
 """Acceptance figures of the wing-flexure filter and the turbulence analysis, with truth.
 
-    .venv/bin/python -m validation.flexure [--seed 7] [--plots DIR]
+    .venv/bin/python -m validation.flexure [--seed 7] [--plots DIR] [--nominal]
 
-The 'turbulence_leg' scenario goes the whole way a real flight goes (simulated drive,
-ingest, the aircraft.toml the simulator declares); the truth trajectory stands in for the
-navigation product so the figures are those of the flexure filter and the wind, not of
-filter 1. Printed beside the paper's figures (Foster & Chan 2012, sections 8-9):
+The 'turbulence_leg' scenario goes the whole way a real flight goes (simulated drive on a
+model-mismatch variant, ``--nominal`` for the nominal processes; ingest; the aircraft.toml
+the simulator declares, with its survey errors; the navigation stage's own product, no true
+navigation states). Printed beside the paper's figures (Foster & Chan 2012, sections 8-9):
 
 * flex vertical velocity removed (RMS of the estimated tip velocity; paper 0.25 m/s) and
   its error against the truth;
@@ -30,18 +30,19 @@ import pandas as pd
 from processing.config import load_aircraft
 from processing.flexure import estimate_flex
 from processing.ingest.flights import ingest
+from processing.navigation.stage import navigation_stage
 from processing.pipeline import FlightState
 from processing.simulation.run import simulate
 from processing.turbulence import analyse_segment, turbulence_stage, write_plots
 from processing.wind_product import wind_stage
-from tests.truthnav import navigation_from_truth, truth_wind_at
+from tests.truthnav import truth_wind_at
 
 PAPER = {"flex_w_removed_ms": 0.25, "tip_rms_m": 0.23, "slope_without": -1.576,
          "slope_with": -1.614}
 
 
-def _load(seed: int, work: Path):
-    s = simulate("turbulence_leg", seed, work)
+def _load(seed: int, work: Path, mismatch: bool):
+    s = simulate("turbulence_leg", seed, work, mismatch=mismatch)
     fid = s["flights"][0]["flight_id"]
     flight = ingest(work / "drive").flights[0]
     cfg = load_aircraft(work / "aircraft.toml")
@@ -83,10 +84,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--plots", type=Path, default=None)
+    ap.add_argument("--nominal", action="store_true",
+                    help="the simulator's nominal processes instead of a mismatch variant")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        flight, cfg, truth = _load(args.seed, Path(tmp))
-    nav = navigation_from_truth(truth)
+        flight, cfg, truth = _load(args.seed, Path(tmp), not args.nominal)
+    nav_state = FlightState(flight, cfg)
+    navigation_stage(nav_state)
+    nav = nav_state.products["navigation"]
     state = FlightState(flight, cfg)
     state.products["navigation"] = nav
     estimate_flex(state)  # compile once so the timing below is the filter's
@@ -95,7 +100,9 @@ def main() -> None:
     elapsed = time.perf_counter() - t0
     e = _flex_errors(res.table, truth)
     n = len(res.table)
-    print(f"flexure filter on turbulence_leg seed {args.seed}: {n} samples at 40 Hz, "
+    variant = "nominal" if args.nominal else "mismatch"
+    print(f"flexure filter on turbulence_leg seed {args.seed} ({variant}, the navigation "
+          f"stage's product): {n} samples at 40 Hz, "
           f"{elapsed:.2f} s with input preparation and two filter passes "
           f"({n / elapsed:.0f} samples/s)")
     print(f"  flex vertical velocity removed RMS  {e['ddot_rms']:.3f} m/s "

@@ -1,10 +1,14 @@
 """Ablation of filter 1's extensions on a simulated calibration flight (the paper's section 7).
 
-    python -m validation.navigation [--seed 3] [--scenario calibration] [--filter2]
+    python -m validation.navigation [--seed 3] [--scenario calibration] [--filter2] [--nominal]
 
-Simulates the flight with every effect at its default, ingests the drive, and prints one row
-per processing variant, each adding to the one above (paper: north/east velocity residual
-0.051/0.046 -> 0.021/0.022 m/s):
+Simulates the flight with every effect at its default on a model-mismatch variant (the lag
+process, GPS error colours, IMU noise levels and the declared positions drawn per seed,
+``processing.simulation.mismatch``; ``--nominal`` for the simulator's nominal processes),
+processes it with the aircraft.toml the simulator declares (what a user knows: positions
+and calibrations with their survey errors, no sensor biases, no filter states), and prints
+one row per processing variant, each adding to the one above (paper: north/east velocity
+residual 0.051/0.046 -> 0.021/0.022 m/s):
 
 * CPM real-time: the in-flight solution of the TXT table (the "before");
 * filter 1 basic: gyro bias and cross-axis (Eq. 14) only, the fixed 100 ms GPS lag of the old
@@ -20,7 +24,9 @@ velocity at the IMU minus the IMU prediction, as in Figs. 5-7; for the CPM row a
 smoothed rows the post-fit residual of the mean antenna velocity against the product, with
 that row's lag and lever-arm model); errors against the truth (after the first 60 s):
 heading RMS (deg), pitch and roll RMS (deg), horizontal and vertical velocity RMS (m/s).
-A second table compares the three ways of using the two antennas with everything else on.
+A second table compares the three ways of using the two antennas with everything else on,
+a third the filter's consistency (innovations normalised by their predicted std, NIS per
+degree of freedom), the GPS lag estimate against the truth and the position states' effect.
 """
 
 from __future__ import annotations
@@ -153,6 +159,39 @@ def mode_comparison(inputs, cfg, truth) -> list[dict]:
     return rows
 
 
+def consistency(inputs, cfg, truth, lag: pd.DataFrame) -> list[dict]:
+    """Per variant of the position states: normalised innovation std per axis, NIS per
+    degree of freedom, gate rejections, lag estimate against the truth, height error."""
+    rows = []
+    for name, kw in (("position states on", {}), ("position states off",
+                                                   {"position": False})):
+        res = filter1.run_filter1(inputs, cfg, None, filter1.Filter1Options.from_config(cfg,
+                                                                                      **kw))
+        inn = res.innovations[res.innovations["used"]]
+        t = res.epochs["gps_time_s"].to_numpy()
+        late = t > t[0] + 60.0
+        true_lag = np.interp(t, lag["epoch_gps_time_s"], lag["lag_s"])
+        dlag = (res.epochs["gps_lag_s"].to_numpy() - true_lag)[late] * 1e3
+        tt = truth["gps_time_s"].to_numpy()
+        tn = res.table["gps_time_s"].to_numpy()
+        dh = (res.table["alt_m"].to_numpy() - np.interp(tn, tt, truth["height_m"]))[
+            tn > tn[0] + 60.0]
+        row = {"variant": name}
+        for ax in "ned":
+            row[f"z_std_{ax}"] = float(np.std(inn[f"innovation_{ax}_ms"]
+                                              / inn[f"predicted_std_{ax}_ms"]))
+        row.update({"nis_per_dof": float(np.mean(inn["nis"] / inn["nis_dof"])),
+                    "rejected_pct": 100.0 * res.report["epochs_rejected_gate"]
+                    / max(res.report["epochs"], 1),
+                    "lag_true_mean_ms": float(np.mean(true_lag[late]) * 1e3),
+                    "lag_est_mean_ms": res.report["gps_lag_ms"]["mean"],
+                    "lag_err_rms_ms": float(np.sqrt(np.mean(dlag**2))),
+                    "height_err_rms_m": float(np.sqrt(np.mean(dh**2))),
+                    "vd_ms": truth_errors(res.table, truth)["vd_ms"]})
+        rows.append(row)
+    return rows
+
+
 def _print(rows: list[dict], title: str) -> None:
     df = pd.DataFrame(rows)
     print(f"\n{title}")
@@ -167,22 +206,29 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--filter2", action="store_true", help="add the filter-2 rows")
     ap.add_argument("--out", type=Path, help="keep the simulated drive here")
+    ap.add_argument("--nominal", action="store_true",
+                    help="the simulator's nominal processes instead of a mismatch variant")
     args = ap.parse_args(argv)
+    variant = "nominal" if args.nominal else "mismatch"
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         if not (out / "drive").exists():
-            simulate(args.scenario, args.seed, out)
+            simulate(args.scenario, args.seed, out, mismatch=not args.nominal)
         cfg = load_aircraft(out / "aircraft.toml")
         flight = ingest([out / "drive"]).flights[0]
         inputs = build_inputs(flight.streams, cfg)
         tdir = next((out / "truth").iterdir())
         truth = pd.read_parquet(tdir / "trajectory.parquet")
         rows = ablation(flight, inputs, cfg, truth, args.filter2)
-        _print(rows, f"Filter 1 ablation, {args.scenario} seed {args.seed} (residual RMS m/s; "
-                     "errors vs truth after 60 s)")
+        _print(rows, f"Filter 1 ablation, {args.scenario} seed {args.seed}, {variant} "
+                     "(residual RMS m/s; errors vs truth after 60 s)")
         _print(mode_comparison(inputs, dataclasses.replace(cfg), truth),
                "Two antennas: average (old) vs rigid-body solve (Eqs. 29-33) vs both as "
                "measurements (dual)")
+        lag = pd.read_parquet(tdir / "gps_lag.parquet")
+        _print(consistency(inputs, cfg, truth, lag),
+               "Consistency (after 60 s): normalised innovation std per axis, NIS per degree "
+               "of freedom, lag estimate vs truth (ms), height error (m)")
     return 0
 
 

@@ -1,11 +1,15 @@
 """Acceptance figures of the temperature chain, from simulated flights with truth.
 
     .venv/bin/python -m validation.temperature [--seed-calibration 0] [--seed-sonde 1]
+                                               [--nominal]
 
 Each scenario goes the whole way a real flight goes: ``flightmet simulate`` writes a drive
-(BLF + TXT, logger clock, quantised signals), ingest decodes it, the temperature stage and
-the radiosonde stage run with the aircraft.toml the simulator declares, and the results are
-compared with the truth tables. Printed:
+(BLF + TXT, logger clock, quantised signals) on a model-mismatch variant (noise processes,
+turbulence and the declared constants drawn per seed; ``--nominal`` for the nominal ones),
+ingest decodes it, the temperature stage and the radiosonde stage run with the
+aircraft.toml the simulator declares (thermistor constant, recovery factor and housing
+parameters as a user knows them, with their calibration errors, or no housing parameters),
+and the results are compared with the truth tables. Printed:
 
 * static temperature error RMS against the truth, level flight and climbs/descents,
   corrected and uncorrected ('calibration' and 'sonde_descent');
@@ -42,10 +46,10 @@ PAPER = {"before": (-0.34, 0.53), "after": (-0.02, 0.43)}
 MATCH_KM = 300.0
 
 
-def _flight(scenario: str, seed: int, work: Path, estimate: bool):
+def _flight(scenario: str, seed: int, work: Path, estimate: bool, mismatch: bool):
     """(FlightState after the temperature stage, truth folder) of one simulated flight."""
     out = work / f"{scenario}_{seed}"
-    summary = simulate(scenario, seed, out)
+    summary = simulate(scenario, seed, out, mismatch=mismatch)
     [flight] = ingest([out / "drive"]).flights
     cfg = load_aircraft(out / "aircraft.toml")
     if estimate:
@@ -85,10 +89,10 @@ def _print_errors(title: str, errors: dict) -> None:
               f"uncorrected {e['uncorrected']:.3f} degC")
 
 
-def calibration(seed: int, work: Path) -> None:
+def calibration(seed: int, work: Path, mismatch: bool) -> None:
     print(f"'calibration' seed {seed}: lambda_e, alpha estimated (true {TRUE_LAMBDA_E} 1/s, "
           f"{TRUE_ALPHA})")
-    state, truth_dir = _flight("calibration", seed, work, estimate=True)
+    state, truth_dir = _flight("calibration", seed, work, estimate=True, mismatch=mismatch)
     for method in ("newton", "robust"):
         t0 = time.perf_counter()
         run_temperature(state, TemperatureOptions(method=method))
@@ -108,9 +112,11 @@ def calibration(seed: int, work: Path) -> None:
                       for k, v in noise["output_rms_c"].items()) + " degC")
 
 
-def sonde(seed: int, work: Path) -> None:
-    print(f"'sonde_descent' seed {seed}: declared lambda_e {TRUE_LAMBDA_E}, alpha {TRUE_ALPHA}")
-    state, truth_dir = _flight("sonde_descent", seed, work, estimate=False)
+def sonde(seed: int, work: Path, mismatch: bool) -> None:
+    state, truth_dir = _flight("sonde_descent", seed, work, estimate=False, mismatch=mismatch)
+    t = state.config.temperature
+    print(f"'sonde_descent' seed {seed}: declared lambda_e {t.lambda_e:.5f} 1/s, alpha "
+          f"{t.alpha_housing:.4f} (true {TRUE_LAMBDA_E}, {TRUE_ALPHA})")
     run_temperature(state)
     _print_errors("sonde_descent", _errors(state, truth_dir))
     radiosonde_stage(state, max_distance_km=MATCH_KM)
@@ -135,10 +141,13 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed-calibration", type=int, default=0)
     ap.add_argument("--seed-sonde", type=int, default=1)
+    ap.add_argument("--nominal", action="store_true",
+                    help="the simulator's nominal processes instead of a mismatch variant")
     args = ap.parse_args(argv)
+    print("variant:", "nominal" if args.nominal else "mismatch")
     with tempfile.TemporaryDirectory(prefix="flightmet-temperature-") as tmp:
-        calibration(args.seed_calibration, Path(tmp))
-        sonde(args.seed_sonde, Path(tmp))
+        calibration(args.seed_calibration, Path(tmp), not args.nominal)
+        sonde(args.seed_sonde, Path(tmp), not args.nominal)
 
 
 if __name__ == "__main__":

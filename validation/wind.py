@@ -1,9 +1,12 @@
 """Wind error against truth on the calibration flight, per manoeuvre and bank class.
 
-    python -m validation.wind [--seed 3] [--scenario calibration]
+    python -m validation.wind [--seed 3] [--scenario calibration] [--nominal]
 
 Runs the whole chain (``processing.pipeline.process``) on a simulated drive with every effect
-present and declared, and prints the 20 Hz wind error RMS in level flight, in the orbits per
+present and declared as a user would (the aircraft.toml the simulator writes: positions and
+calibrations with their survey errors), on a model-mismatch variant (noise processes,
+turbulence and a mesoscale vertical motion drawn per seed; ``--nominal`` for the nominal
+processes), and prints the 20 Hz wind error RMS in level flight, in the orbits per
 bank class (15/30/45 deg) and in the vertical, next to the CPM's real-time wind (the
 "before"), with the issue's targets.
 """
@@ -52,11 +55,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--scenario", default="calibration")
+    ap.add_argument("--nominal", action="store_true",
+                    help="the simulator's nominal processes instead of a mismatch variant")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="flightmet-wind-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        s = simulate(args.scenario, args.seed, tmp)
+        s = simulate(args.scenario, args.seed, tmp, mismatch=not args.nominal)
         fid = s["flights"][0]["flight_id"]
         out = process(tmp / "drive", tmp / "out", aircraft=tmp / "aircraft.toml")[0]
         dt = time.perf_counter() - t0
@@ -74,7 +79,8 @@ def main() -> None:
         before = errors(cpm["gps_time_s"].to_numpy(), cpm["u_ms"].to_numpy(),
                         cpm["v_ms"].to_numpy(), cpm["w_ms"].to_numpy(), truth, bank_c,
                         truth["phase"].to_numpy())
-    print(f"{args.scenario} seed {args.seed}: simulate + process in {dt:.0f} s")
+    variant = "nominal" if args.nominal else "mismatch"
+    print(f"{args.scenario} seed {args.seed} ({variant}): simulate + process in {dt:.0f} s")
     print("| part | CPM horizontal | flightmet horizontal | CPM vertical | flightmet vertical "
           "| target |")
     print("|---|---|---|---|---|---|")
