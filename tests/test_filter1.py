@@ -313,8 +313,9 @@ def test_innovations_consistent(cal_run):
 
 
 def test_extension_switches(cal, cal_run):
-    """Each extension switched off moves the result the expected way (calibration flight;
-    measured factors in brackets, the bounds leave about a factor two of margin)."""
+    """Each extension switched off moves the result the expected way (calibration flight);
+    the bounds leave about a factor two of margin on the factors found when they were set
+    (``validation.navigation`` prints the ablation's errors)."""
     cfg = cal.state.config
     fwd, _ = cal_run
     base_turn = _turn_rms(fwd.innovations)
@@ -328,20 +329,20 @@ def test_extension_switches(cal, cal_run):
     no_lag = run(gps_lag=False)
     # in a steady turn the filter absorbs most of it into its states (the true error
     # shows it); what is left in the innovations, and the gate, still see it
-    assert _turn_rms(no_lag.innovations) > 1.1 * base_turn  # (1.2)
+    assert _turn_rms(no_lag.innovations) > 1.1 * base_turn
     assert no_lag.report["epochs_rejected_gate"] > 1.5 * fwd.report["epochs_rejected_gate"]
-    assert _errors(no_lag.table, cal.truth)["vh"] > 5.0 * base["vh"]  # (12)
+    assert _errors(no_lag.table, cal.truth)["vh"] > 5.0 * base["vh"]
     # lever arm off (the old average of the antennas): yaw rate x 4 m in the turns
     avg = run(antenna_lever_arm=False)
-    assert _errors(avg.table, cal.truth)["vh"] > 1.8 * base["vh"]  # (2.9)
+    assert _errors(avg.table, cal.truth)["vh"] > 1.8 * base["vh"]
     # accelerometer bias off: a vertical-velocity offset of a few cm/s (the paper's Fig. 7)
     no_ab = run(accel_bias=False, accel_cross_axis=False)
     d_off = abs(no_ab.innovations["innovation_d_ms"].mean())
     assert d_off > 0.01 and d_off > 10.0 * abs(fwd.innovations["innovation_d_ms"].mean())
-    assert _errors(no_ab.table, cal.truth)["vd"] > 2.0 * base["vd"]  # (4.2)
+    assert _errors(no_ab.table, cal.truth)["vd"] > 2.0 * base["vd"]
     # gyro bias off: the heading drifts between the manoeuvres
     no_gb = run(gyro_bias=False, gyro_cross_axis=False)
-    assert _errors(no_gb.table, cal.truth)["heading"] > 4.0 * base["heading"]  # (10)
+    assert _errors(no_gb.table, cal.truth)["heading"] > 4.0 * base["heading"]
 
 
 def test_attitude_fixes_tighten_heading(short):

@@ -30,23 +30,12 @@ Noise control: the measured temperature is low-passed with a zero-phase Butterwo
 (``sosfiltfilt``, order ``order``, coefficients from ``cutoff_hz``; -6 dB at the cut-off, the
 square of the single-pass response) before the derivative is taken, so the whole inverse is
 band-limited: the recovered T_A is exact from DC to about half the cut-off and rolls off
-above (-3 dB at 0.90 ``cutoff_hz`` for order 4). With the defaults (1.0 Hz, order 4, 20 Hz
-samples, lambda_s = 10, lambda_e = 0.0155, alpha = 0.369) the band kept is 0-0.90 Hz
-(-3 dB) and white input noise leaves the inverse multiplied by 0.50 (:func:`noise_gain`,
-confirmed by Monte Carlo in the tests):
-
-===============================================  ===============  ================
-white input noise at 20 Hz                       input RMS degC   output RMS degC
-===============================================  ===============  ================
-quantisation of the 0.005 degC step (q/sqrt 12)   0.0014           0.0007
-0.005 degC                                        0.005            0.0025
-0.01 degC (simulator grade)                       0.01             0.0050
-0.02 degC                                         0.02             0.0100
-===============================================  ===============  ================
-
-For other cut-offs the gain is 0.34 (0.5 Hz), 0.80 (2 Hz), 1.8 (5 Hz) and 2.7 without the
-low-pass (``cutoff_hz=None``: 0.01 -> 0.027 degC); :func:`noise_gain` computes it for any
-setting. Atmospheric structure above the band is lost, not corrupted.
+above (-3 dB at 0.90 ``cutoff_hz`` for order 4). White input noise comes out multiplied by
+a gain below one for the default cut-off and growing with it (without the low-pass,
+``cutoff_hz=None``, above one): :func:`noise_gain` computes the gain for any setting
+(checked by Monte Carlo in the tests), and ``python -m validation.temperature`` prints the
+band and the noise it leaves for the defaults. Atmospheric structure above the band is
+lost, not corrupted.
 
 Ends and gaps: every function here works on one contiguous, uniformly sampled block without
 NaN; :func:`deconvolve_series` splits a record at gaps, puts each block on a uniform grid,
