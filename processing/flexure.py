@@ -632,10 +632,10 @@ def flex_health(res: FlexResult, inp_semi_span_m: float) -> StageHealth:
         nis = (innov[f"innovation_{ax}"] / innov[f"innovation_std_{ax}"]).to_numpy() ** 2
         chk = stage_health.windowed_nis(nis, 1, 400)
         h.checks[f"nis_{ax}"] = chk
-        if chk["windows"] and (chk["fraction_above"] > 0.25 or chk["median_mean"] > 3.0):
+        if chk["windows"] and (chk["fraction_over"] > 0.25 or chk["median_mean"] > 3.0):
             h.degrade(f"probe accelerometer {ax} innovations inconsistent "
                       f"(median windowed NIS {chk['median_mean']:.1f}, "
-                      f"{100 * chk['fraction_above']:.0f} % of 10 s windows above the band)"
+                      f"{100 * chk['fraction_over']:.0f} % of 10 s windows over 5)"
                       if ax != "d" else
                       f"tip displacement pulled away from the load-factor model "
                       f"(median windowed NIS {chk['median_mean']:.1f})")

@@ -74,12 +74,15 @@ def warnings(stages: dict) -> list[str]:
     return out
 
 
-def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3) -> dict:
-    """Windowed mean NIS against its chi-square band.
+def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3,
+                 over: float = 5.0) -> dict:
+    """Windowed mean NIS against its chi-square band and against ``over`` times ``dof``.
 
     ``nis``: normalised innovation squared per update (NaN where there was none); each window
-    of ``window`` updates has mean NIS ~ chi2(dof * n) / n for a consistent filter. Returns the
-    band, the fraction of windows above it, and the worst window's mean.
+    of ``window`` updates has mean NIS ~ chi2(dof * n) / n for a consistent filter with white
+    innovations. Real innovations are coloured (turbulence, rate noise), so the band is
+    narrower than what a healthy filter shows; ``fraction_over`` (windows whose mean NIS
+    exceeds ``over * dof``) is what tells a diverged filter from a slightly optimistic one.
     """
     nis = np.asarray(nis, dtype=float)
     nis = nis[np.isfinite(nis)]
@@ -93,4 +96,5 @@ def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3) -
             "band": [float(lo), float(hi)],
             "fraction_above": float(np.mean(means > hi)),
             "fraction_below": float(np.mean(means < lo)),
+            "over": over * dof, "fraction_over": float(np.mean(means > over * dof)),
             "worst_mean": float(means.max()), "median_mean": float(np.median(means))}

@@ -1,7 +1,8 @@
 """The wing-flexure filter (section 5) against the simulator's truth flexure.
 
 One simulated 'turbulence_leg' (strong boundary-layer turbulence, the simulator's 4 Hz
-bending mode with tip velocity about 0.24 m/s RMS) is shared by the tests. The truth
+bending mode and quasi-static bending with the load factor, 0.5 m/g) is shared by the
+tests. The truth
 trajectory stands in for the navigation product, which isolates the flexure filter from
 filter 1; one test runs on the raw IMU rates instead.
 """
@@ -71,17 +72,18 @@ def airborne_truth(flight, t):
 
 
 def test_tip_velocity_matches_truth(flight, result):
-    """d' follows the true tip velocity: measured correlation 0.9996 and RMS error 3 % of
-    the 0.24 m/s signal. Bounds 0.98 and 10 % leave room for other seeds while staying far
-    tighter than what a lagging or mis-scaled estimate (a quarter-sample lag alone is 8 %)
-    would give."""
+    """d' follows the true tip velocity: correlation above 0.98 and RMS error under 10 % of
+    the signal (the issue's target), far tighter than what a lagging or mis-scaled
+    estimate (a quarter-sample lag alone is 8 %) would give. The estimate's RMS stays within
+    20 % of the truth's."""
     flex = result.products["flex"]
     air, dd_true, _ = airborne_truth(flight, flex["gps_time_s"].to_numpy())
     est = flex["ddot_ms"].to_numpy()
     corr = np.corrcoef(est[air], dd_true[air])[0, 1]
     rel = np.sqrt(np.mean((est - dd_true)[air] ** 2)) / np.sqrt(np.mean(dd_true[air] ** 2))
     assert corr > 0.98 and rel < 0.10, (corr, rel)
-    assert 0.15 < result.report["flex"]["tip_velocity_rms_ms"] < 0.35
+    true_rms = np.sqrt(np.mean(dd_true[air] ** 2))
+    assert 0.8 < np.sqrt(np.mean(est[air] ** 2)) / true_rms < 1.2
 
 
 def test_tip_displacement_follows_the_load_and_is_not_damped(flight, result):
@@ -100,9 +102,9 @@ def test_tip_displacement_follows_the_load_and_is_not_damped(flight, result):
 
 
 def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
-    """Vertical wind error against the true wind: 0.28 m/s RMS with the rigid-wing lever
-    arm, 0.16 with the flex product, the same as with the true flex (0.16). Bounds: a fall
-    of at least 30 % and within 5 % of the true-flex error; horizontal errors unchanged."""
+    """Vertical wind error against the true wind with the rigid-wing lever arm, with the
+    flex product and with the true flex: a fall of at least 30 %, and the estimate adds
+    under 0.02 m/s (in quadrature) to the true-flex error; horizontal errors unchanged."""
     errs = {}
     tr = flight["truth"]
     true_flex = pd.DataFrame({"gps_time_s": tr["gps_time_s"], "ddot_ms": tr["flex_ddot_ms"]})
@@ -118,7 +120,9 @@ def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
         errs[case] = np.sqrt(np.mean(err[good] ** 2, axis=0))
         assert ((w["qc_flags"].to_numpy() & (1 << 6)) != 0).all() == (flex is None)
     assert errs["with"][2] < 0.7 * errs["without"][2], errs
-    assert errs["with"][2] < 1.05 * errs["truth"][2], errs
+    # What the estimate adds to the true-flex error, in quadrature: under 0.02 m/s RMS, a
+    # fifth of the 0.10 m/s vertical-wind target.
+    assert errs["with"][2] ** 2 - errs["truth"][2] ** 2 < 0.02**2, errs
     assert np.all(errs["with"][:2] < errs["without"][:2] + 0.01)
 
 
@@ -140,8 +144,18 @@ def test_probe_accelerometer_bias_recovered(flight, result):
     c21 = frames.roll_matrix(np.radians(result.config.probe.accel_roll_deg))
     truth = (b_adp - c21 @ (b_imu + mat("accel_cross_axis") @ f_true)
              + mat("adp_accel_cross_axis") @ c21 @ f_true)
+    # The tip roll of the mean bending is part of the apparent offset (apparent_bias_1g).
+    _, _, d_true = airborne_truth(flight, inp.t[inp.ok])
+    dv = par["flex_roll_gain_rad_per_m"] * np.mean(d_true)
+    v0 = np.radians(result.config.probe.accel_roll_deg)
+    dc = np.array([[0.0, 0.0, 0.0], [0.0, -np.sin(v0), np.cos(v0)],
+                   [0.0, -np.cos(v0), -np.sin(v0)]])
+    truth = truth + dv * (dc @ f_true)
     est = np.array(result.report["flex"]["apparent_bias_1g_ms2"])
-    assert np.all(np.abs(est - truth) < 0.006), (est, truth)
+    # x and z within 6 mm/s^2 (0.6 mg); y within 30 mm/s^2: the y channel's offset shares
+    # the tip roll of the quasi-static bending (gamma K (n - 1)), and with half a metre per
+    # g of bending a centimetre of mean displacement is 16 mm/s^2 there.
+    assert np.all(np.abs(est - truth) < [0.006, 0.03, 0.006]), (est, truth)
     assert result.report["flex"]["gamma_rad_per_m"] == pytest.approx(-1.5 / 9.1, abs=0.05)
 
 

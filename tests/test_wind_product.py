@@ -44,7 +44,7 @@ def test_wind_with_true_navigation_is_at_the_pressure_noise_floor(tmp_path):
     n = good.sum() // 20 * 20
     means = err[good][:n].reshape(-1, 20, 3).mean(axis=1)
     assert np.all(np.sqrt(np.mean(means**2, axis=0)) < 0.03)
-    assert w["qc_flags"].dtype == np.uint32 and len(QC_BITS) == 8
+    assert w["qc_flags"].dtype == np.uint32 and len(QC_BITS) == 9
 
 
 def test_undeclared_alpha_offset_biases_vertical_wind_by_tas_times_offset(tmp_path):

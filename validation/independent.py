@@ -66,7 +66,7 @@ def evaluate(folder: Path, truth: pd.DataFrame) -> dict:
     t = w["gps_time_s"].to_numpy()
     good = (w["qc_flags"].to_numpy() & GOOD_WIND) == 0
     roll = np.abs(np.interp(t, tt, truth["roll_deg"]))
-    err = {c: w[c].to_numpy() - _spline(truth, tc, t)
+    err = {c: w[f"{c}_ms"].to_numpy() - _spline(truth, tc, t)
            for c, tc in (("u", "wind_u_mps"), ("v", "wind_v_mps"), ("w", "wind_w_mps"))}
     horiz = np.hypot(err["u"], err["v"]) / np.sqrt(2.0)  # per-component RMS
     lev, orb = good & (roll < 10), good & (roll >= 30)

@@ -186,6 +186,9 @@ class Filter1Options:
     #: flexure variance of the vertical rows actually used (set by from_config)
     flex_vertical_sigma_ms: float = 0.0
     wing_flex_vertical_sigma_ms: float = 0.25
+    #: pass 2: the antennas' bending velocity (from the probe's accelerometers) removed
+    #: from the GPS velocities (processing.navigation.antenna_flex)
+    antenna_flex_correction: bool = True
     position_interval_s: float = 1.0
     position_corr_time_s: float = 600.0
     vertical_position_factor: float = 1.7

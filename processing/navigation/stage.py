@@ -8,7 +8,9 @@ Order (design brief, "The chain"):
    or when ``state.products['attitude_fix']`` is already there, which is then used as is);
    its verdict (phase sign, fix count, NIS) goes to ``report['stages']['filter2']``;
 3. filter 1 again with the valid fixes as roll and heading measurements (pass 2:
-   "fine-tune filter 1 in steady flight");
+   "fine-tune filter 1 in steady flight"), and with the wing's bending at the antennas
+   removed from the GPS velocities (:mod:`processing.navigation.antenna_flex`, from the
+   flexure filter run on pass 1; ``Filter1Options.antenna_flex_correction``);
 4. the RTS smoother over the last pass.
 
 Writes ``state.products['navigation']`` (40 Hz, spec/interface.md columns plus ``p_rads
@@ -27,6 +29,7 @@ import logging
 import numpy as np
 
 from processing import stage_health
+from processing.navigation.antenna_flex import remove_antenna_flex
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
 from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
@@ -60,6 +63,13 @@ def _filter2(state, pass1: Filter1Result):
     return res, None
 
 
+def _antenna_flex(state, inputs, pass1, opts: Filter1Options):
+    """Pass 2's GPS velocities with the antennas' bending velocity removed (when on)."""
+    if not opts.antenna_flex_correction:
+        return inputs, {"applied": False, "reason": "switched off"}
+    return remove_antenna_flex(state, inputs, pass1)
+
+
 def run_navigation(state, options: Filter1Options | None = None,
                    use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
@@ -76,6 +86,7 @@ def run_navigation(state, options: Filter1Options | None = None,
     final = None
     if fixes is None and use_filter2:
         pass1 = run_filter1(inputs, cfg, None, opts)
+        inputs, notes["antenna_flex"] = _antenna_flex(state, inputs, pass1, opts)
         f2, why = _filter2(state, pass1)
         if f2 is None:
             notes["filter2"] = why

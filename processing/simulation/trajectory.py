@@ -99,7 +99,9 @@ class AircraftModel:
     pitch_yaw_response_hz: float = 1.0
     flex_frequency_hz: float = 4.0
     flex_damping_ratio: float = 0.04
-    flex_gain_m_per_g: float = 0.2
+    #: tip deflection per g of wing load: a J4100-class wing (9.1 m semi-span) bends a few
+    #: tenths of a metre in a 45 deg turn and droops about half a metre when parked
+    flex_gain_m_per_g: float = 0.5
     #: along-path distance keeps advancing on the ground so the turbulence evolves
     path_speed_floor_ms: float = 5.0
 
@@ -320,6 +322,19 @@ def spline_derivatives(t_s: np.ndarray, y: np.ndarray, orders=(1, 2)) -> list[np
         for arr, nu in zip(out, orders, strict=True):
             arr[sl] = spl(t_s[sl], nu)
     return out
+
+
+def wing_load_factor(n_body: np.ndarray, air: np.ndarray, tas_ms: np.ndarray,
+                     liftoff_speed_ms: float) -> np.ndarray:
+    """The load the lift puts on the wing, in g: what bends it.
+
+    In the air the lift carries the aircraft, so the wing's load is the body load factor
+    (turns, pull-ups and the gusts' heave all in it). On the runway the wheels carry what the
+    lift does not: the lift grows with the dynamic pressure, ``(V / V_liftoff)^2`` of the
+    weight, so a parked wing droops by the gain's full 1 g below its flight shape.
+    """
+    ground = np.clip((np.asarray(tas_ms) / liftoff_speed_ms) ** 2, 0.0, 1.0)
+    return air * n_body + (1.0 - air) * ground
 
 
 def flexure_response(
@@ -608,7 +623,8 @@ def fly(
             cols[idx[name], sl] = values
     del rate, accel, euler, vel, acc, wind
 
-    load_change = -cols[idx["fz_ms2"]] / frames.normal_gravity(lat, height) - 1.0
+    load_change = wing_load_factor(-cols[idx["fz_ms2"]] / frames.normal_gravity(lat, height),
+                                   c.air, c.tas, a.liftoff_speed_ms) - 1.0
     flex = flexure_response(
         load_change, rate_hz, a.flex_frequency_hz, a.flex_damping_ratio, a.flex_gain_m_per_g
     )
