@@ -36,10 +36,8 @@ GAMMA_EQUATOR_MS2 = 9.7803253359
 SOMIGLIANA_K = 0.00193185265241
 GRAVITY_M = 0.00344978650684  # omega^2 a^2 b / GM
 
-# GPS
-GPS_EPOCH_UNIX_S = 315964800.0  # 1980-01-06T00:00:00Z as Unix time
+# GPS (GPS epoch and GPS-UTC conversions with the leap-second table: processing.timescale)
 SECONDS_PER_WEEK = 604800.0
-GPS_UTC_LEAP_S = 18.0  # GPS - UTC since 2017-01-01
 L1_WAVELENGTH_M = 0.190294
 
 
@@ -165,12 +163,3 @@ def wrap_pi(angle):
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def gps_seconds_to_utc(gps_time_s) -> np.ndarray:
-    """GPS seconds since 1980-01-06 to numpy UTC datetime64[ns] (leap seconds applied)."""
-    unix = np.asarray(gps_time_s, dtype=float) + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S
-    return (unix * 1e9).astype("int64").astype("datetime64[ns]")
-
-
-def utc_unix_to_gps_seconds(unix_s) -> np.ndarray:
-    """Unix UTC seconds to GPS seconds since the GPS epoch."""
-    return np.asarray(unix_s, dtype=float) - GPS_EPOCH_UNIX_S + GPS_UTC_LEAP_S

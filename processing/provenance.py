@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from processing import __version__
-from processing.frames import gps_seconds_to_utc
+from processing.timescale import gps_seconds_to_utc
 
 PROCESSING_VERSION = __version__
 META_PREFIX = "flightmet."

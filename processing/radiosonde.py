@@ -44,9 +44,10 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import uniform_filter1d
 
-from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S, normal_gravity
+from processing.frames import normal_gravity
 from processing.soundings.model import G0, Sounding
 from processing.temperature.product import QC_BAD
+from processing.timescale import datetime_to_gps, gps_to_datetime
 
 EARTH_RADIUS_KM = 6371.0088
 BEFORE, AFTER = "static_temperature_uncorrected_c", "static_temperature_c"
@@ -128,13 +129,12 @@ def great_circle_km(lat1_deg, lon1_deg, lat2_deg, lon2_deg) -> float:
 
 
 def gps_seconds(ts: pd.Timestamp) -> float:
-    """GPS seconds of a UTC timestamp."""
-    return float(ts.timestamp()) - GPS_EPOCH_UNIX_S + GPS_UTC_LEAP_S
+    """GPS seconds of a UTC timestamp (leap seconds of its date)."""
+    return datetime_to_gps(ts)
 
 
 def _utc_iso(gps_s: float) -> str:
-    return pd.Timestamp(gps_s + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S, unit="s",
-                        tz="UTC").isoformat()
+    return pd.Timestamp(gps_to_datetime(gps_s)).isoformat()
 
 
 def _match(profile_mid_s, lat, lon, soundings, max_distance_km, max_time_h):

@@ -29,6 +29,7 @@ from processing.radiosonde import (
 )
 from processing.soundings import Sounding, read_sounding
 from processing.temperature import LagParameters, forward_response, temperature_stage
+from processing.timescale import gps_to_datetime
 from tests.shared_data import data_file
 
 BOI_LIST = "wyoming/boi_2010120912_TEXTLIST.html"
@@ -232,8 +233,7 @@ def test_simulated_sonde_descent_end_to_end():
                         "lat_deg": np.degrees(tab["lat_rad"]),
                         "lon_deg": np.degrees(tab["lon_rad"])})
     lat0, lon0, _ = truth.meta["origin"]
-    launch = pd.Timestamp(float(tab["gps_time_s"].iloc[0]) + 315964800.0 - 18.0 + 1800.0,
-                          unit="s", tz="UTC")
+    launch = pd.Timestamp(gps_to_datetime(float(tab["gps_time_s"].iloc[0]) + 1800.0))
     profile = truth.atmosphere.sounding_profile()
     sonde = Sounding(station_id="45004", lat_deg=lat0 + 0.03, lon_deg=lon0 + 0.25,
                      launch_time=launch, levels=profile[["pressure_hpa", "height_m",

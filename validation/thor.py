@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from processing.adapters.umn_thor import load_flight_data, read_thor
+from processing.adapters.umn_thor import read_thor
 from processing.config import parse_aircraft
 from processing.diagnostics.catalogue import catalogue
 from processing.diagnostics.run import diagnose_flight
@@ -64,11 +64,9 @@ def candidates() -> list:
 # ----------------------------------------------------------------------------- peer EKF
 def onboard_ekf(path: Path = THOR_FILE) -> pd.DataFrame:
     """The onboard EKF's attitude (deg) and biases (deg/h, mg) on our GPS time scale."""
-    from processing.adapters.umn_thor import THOR_EPOCH_GPS_S
-
-    d = load_flight_data(path)
+    d, epoch = _data_and_epoch(path)
     g = np.asarray
-    out = {"gps_time_s": g(d.time, float) + THOR_EPOCH_GPS_S,
+    out = {"gps_time_s": g(d.time, float) + epoch,
            "roll_deg": np.degrees(g(d.phi, float)), "pitch_deg": np.degrees(g(d.theta, float)),
            "heading_deg": np.degrees(g(d.psi, float)) % 360.0}
     for ax, k in zip("xyz", ("p", "q", "r"), strict=True):
@@ -80,12 +78,18 @@ def onboard_ekf(path: Path = THOR_FILE) -> pd.DataFrame:
 
 def airborne_end_s(path: Path = THOR_FILE) -> float:
     """GPS time (our scale) of the last sample with IAS above :data:`AIRBORNE_IAS_MS`."""
-    from processing.adapters.umn_thor import THOR_EPOCH_GPS_S
-
-    d = load_flight_data(path)
+    d, epoch = _data_and_epoch(path)
     ias = np.asarray(d.ias, float)
     return float(np.asarray(d.time, float)[np.flatnonzero(ias > AIRBORNE_IAS_MS)[-1]]
-                 + THOR_EPOCH_GPS_S)
+                 + epoch)
+
+
+def _data_and_epoch(path: Path):
+    """The file's flight_data and the GPS epoch the adapter puts its clock on."""
+    from processing.adapters.umn_thor import flight_date, load_mat, thor_epoch_gps_s
+
+    d, info = load_mat(path)
+    return d, thor_epoch_gps_s(flight_date(path, info))
 
 
 def _wrap(deg: np.ndarray) -> np.ndarray:

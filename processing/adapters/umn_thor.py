@@ -32,12 +32,14 @@ columns) so that a :class:`~processing.ingest.flights.Flight` from it runs throu
   ISA temperature at the pressure altitude of ``Ps``, so temperature products from it are
   the standard atmosphere, not a measurement. ``rh_pct`` 0 (no hygrometer).
 
-Time: ``gps_time_s`` = file ``time`` + :data:`THOR_EPOCH_GPS_S`, an arbitrary fixed epoch
-(2012-10-10 00:00:00 UTC, the flight's date, in GPS seconds); the file's ``time`` runs on the
-flight computer's clock. The file's ``GPS_TOW`` (float32, whole seconds) shows that clock
-gaining on GPS time by about 240 ppm; :func:`clock_report` measures it, and the flight's
-report carries it, but the streams are not re-timed with it (the chain's GPS lag then
-absorbs the mean arrival latency; its drift over the flight is in the report).
+Time: ``gps_time_s`` = file ``time`` + the epoch of :func:`thor_epoch_gps_s`: 00:00:00 UTC of
+the flight's date in GPS seconds (leap seconds of that date, :mod:`processing.timescale`), an
+arbitrary origin for the flight computer's clock. The date is the one given by the user, else
+the file's ``flight_info.date`` (``10-Oct-2012 11:57:29``), else a ``YYYY_MM_DD`` in the file
+name; without any of them reading fails and says so. The file's ``GPS_TOW`` (float32, whole
+seconds) shows that clock gaining on GPS time by about 240 ppm; :func:`clock_report`
+measures it, and the flight's report carries it, but the streams are not re-timed with it
+(the chain's GPS lag then absorbs the mean arrival latency; its drift is in the report).
 
 No carrier phase (no ``gps1_phase``/``gps2_phase``): the navigation stage skips filter 2.
 """
@@ -45,18 +47,17 @@ No carrier phase (no ``gps1_phase``/``gps2_phase``): the navigation stage skips 
 from __future__ import annotations
 
 import datetime as dt
+import re
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import scipy.io
 
-from processing.frames import GPS_EPOCH_UNIX_S
+from processing.errors import BadInput
 from processing.ingest.flights import Flight
+from processing.timescale import datetime_to_gps
 
-#: 2012-10-10 00:00:00 UTC in GPS seconds (16 leap seconds in October 2012).
-THOR_EPOCH_GPS_S = (dt.datetime(2012, 10, 10, tzinfo=dt.UTC).timestamp()
-                    - GPS_EPOCH_UNIX_S + 16.0)
 #: Single-antenna GPS speed accuracy (m/s, 1 sigma, horizontal) assumed: the file has none.
 #: 0.1 m/s (a receiver data sheet's figure) makes filter 1's velocity NIS 6.8 for 3 and
 #: gates 23 % of the epochs; 0.3 m/s gives NIS 1.6-2 and gates 2 of 482.
@@ -66,17 +67,64 @@ GPS_MIN_SATS = 4
 #: ISA troposphere (ICAO): sea-level temperature (K), pressure (Pa) and the exponent R L / g.
 ISA_T0_K, ISA_P0_PA, ISA_EXPONENT = 288.15, 101325.0, 0.190263
 GPS_FIELDS = ("lat", "lon", "alt", "vn", "ve", "vd")
+#: Fields of ``flight_data`` the adapter reads (a .mat without them is not a Thor log).
+REQUIRED_FIELDS = ("time", "p", "q", "r", "ax", "ay", "az", "p_bias", "q_bias", "r_bias",
+                   "ax_bias", "ay_bias", "az_bias", *GPS_FIELDS, "satVisible", "imuStatus",
+                   "GPS_TOW", "Ps", "Pd", "Pd_aoa", "Pd_aos")
+_NAME_DATE_RE = re.compile(r"(?<!\d)(\d{4})_(\d{2})_(\d{2})(?!\d)")
+
+
+class ThorFormatError(BadInput):
+    """A file that is not a readable UMN Thor flight log: names the file and what is wrong."""
 
 
 def load_flight_data(path: str | Path):
     """The ``flight_data`` struct of a Thor ``.mat`` file (fields as 1-D numpy arrays)."""
+    return load_mat(path)[0]
+
+
+def load_mat(path: str | Path):
+    """(``flight_data``, ``flight_info`` or None) of a Thor ``.mat``; checks Thor's fields."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such Thor flight file")
-    mat = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
-    if "flight_data" not in mat:
-        raise ValueError(f"{path}: no 'flight_data' struct (not a UMN Thor flight log)")
-    return mat["flight_data"]
+    try:
+        mat = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
+    except (ValueError, TypeError, OSError) as exc:
+        raise ThorFormatError(f"{path}: not a readable MATLAB .mat file ({exc})") from exc
+    names = sorted(k for k in mat if not k.startswith("__"))
+    d = mat.get("flight_data")
+    if d is None or not hasattr(d, "_fieldnames"):
+        raise ThorFormatError(f"{path}: no 'flight_data' struct (variables: "
+                              f"{', '.join(names) or 'none'}); not a UMN Thor flight log")
+    missing = [f for f in REQUIRED_FIELDS if f not in d._fieldnames]
+    if missing:
+        raise ThorFormatError(f"{path}: flight_data lacks the Thor field(s) "
+                              f"{', '.join(missing)}; not a UMN Thor flight log")
+    info = mat.get("flight_info")
+    return d, (info if hasattr(info, "_fieldnames") else None)
+
+
+def flight_date(path: str | Path, info=None, date: dt.date | str | None = None) -> dt.date:
+    """The flight's UTC date: ``date`` if given, else ``flight_info.date``, else the name's."""
+    if date is not None:
+        return date if isinstance(date, dt.date) else dt.date.fromisoformat(str(date))
+    text = getattr(info, "date", None) if info is not None else None
+    if isinstance(text, str) and text.strip():
+        try:
+            return dt.datetime.strptime(text.strip(), "%d-%b-%Y %H:%M:%S").date()
+        except ValueError:
+            pass  # fall back to the file name below
+    m = _NAME_DATE_RE.search(Path(path).stem)
+    if m:
+        return dt.date(*(int(g) for g in m.groups()))
+    raise ThorFormatError(f"{path}: no flight date in the file (flight_info.date) or its name "
+                          "(YYYY_MM_DD); give the date (read_thor(..., date='YYYY-MM-DD'))")
+
+
+def thor_epoch_gps_s(day: dt.date) -> float:
+    """00:00:00 UTC of ``day`` in GPS seconds (leap seconds of that date)."""
+    return datetime_to_gps(dt.datetime(day.year, day.month, day.day, tzinfo=dt.UTC))
 
 
 def _field(d, name: str) -> np.ndarray:
@@ -182,17 +230,20 @@ def clock_report(d) -> dict:
 
 
 def read_thor(path: str | Path, speed_sigma_ms: float = SPEED_SIGMA_MS,
-              raw: bool = True) -> Flight:
+              raw: bool = True, date: dt.date | str | None = None) -> Flight:
     """A :class:`Flight` with ``imu``, ``gps1``, ``gps2`` and ``adp`` streams from a Thor log.
 
     ``speed_sigma_ms``: single-antenna GPS speed accuracy (m/s, 1 sigma) to assume;
-    ``raw``: undo the onboard EKF's bias correction of the IMU channels (:func:`raw_imu`).
+    ``raw``: undo the onboard EKF's bias correction of the IMU channels (:func:`raw_imu`);
+    ``date``: the flight's UTC date when the file's is missing or wrong (:func:`flight_date`).
     ``flight.report`` gives the rows, the GPS update count and mean rate (Hz), and the clock
     check of :func:`clock_report`.
     """
     path = Path(path)
-    d = load_flight_data(path)
-    t_gps = _field(d, "time") + THOR_EPOCH_GPS_S
+    d, info = load_mat(path)
+    day = flight_date(path, info, date)
+    epoch = thor_epoch_gps_s(day)
+    t_gps = _field(d, "time") + epoch
     gps1 = gps_stream(d, t_gps, speed_sigma_ms)
     streams = {"imu": imu_stream(d, t_gps, raw), "gps1": gps1, "gps2": gps1.copy(),
                "adp": adp_stream(d, t_gps)}
@@ -205,7 +256,8 @@ def read_thor(path: str | Path, speed_sigma_ms: float = SPEED_SIGMA_MS,
         "rows": {k: len(v) for k, v in streams.items()},
         "gps_updates": len(gps1),
         "gps_mean_rate_hz": (len(gps1) - 1) / span if span > 0 else float("nan"),
-        "epoch": "file time + 2012-10-10T00:00:00Z (GPS seconds), arbitrary",
+        "epoch": f"file time + {day.isoformat()}T00:00:00Z (GPS seconds), arbitrary",
+        "epoch_gps_s": epoch,
         "clock": clock_report(d),
         "no_air_temperature": "thermistor_c is the ISA temperature at the pressure altitude",
         "single_antenna": "gps2 is a copy of gps1",

@@ -22,11 +22,11 @@ import pandas as pd
 from processing import __version__
 from processing.bus.blf import BlfError, read_blf
 from processing.bus.codec import BusSpec, load_bus
-from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S
 from processing.ingest.clock import ClockError, fit_clock
 from processing.ingest.drive import DriveFile, InputError, open_input
 from processing.ingest.streams import CanFrames, build_streams
 from processing.ingest.txt import TxtFormatError, read_txt
+from processing.timescale import gps_to_datetime
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +69,8 @@ class IngestResult:
 
 
 def gps_to_utc_datetime(gps_s: float) -> dt.datetime:
-    """UTC datetime of GPS seconds (leap seconds applied)."""
-    return dt.datetime.fromtimestamp(gps_s + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S,
-                                     tz=dt.UTC)
+    """UTC datetime of GPS seconds (leap seconds of the date, processing.timescale)."""
+    return gps_to_datetime(gps_s)
 
 
 def read_can_log(f: DriveFile) -> tuple[CanFrames, dict]:

@@ -14,7 +14,6 @@ What happens here, in order (``spec/dio-dump.md``, "The drive"):
 
 from __future__ import annotations
 
-import datetime as dt
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,8 +22,8 @@ import pandas as pd
 
 from processing.bus.blf import write_blf
 from processing.bus.codec import BusSpec, encode_message, load_bus
-from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S
 from processing.ingest.txt import write_txt
+from processing.timescale import gps_to_datetime, gps_to_unix
 
 OPEN_SPEED_MS = 20.0
 CLOSE_SPEED_MS = 5.0
@@ -133,7 +132,7 @@ def _dio_status(t0: float, t1: float, dropped_t: np.ndarray, file_index: np.ndar
 
 def utc_base_name(gps_s: float) -> str:
     """MMDDhhmm of the UTC time of a GPS instant."""
-    t = dt.datetime.fromtimestamp(gps_s + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S, tz=dt.UTC)
+    t = gps_to_datetime(gps_s)
     return t.strftime("%m%d%H%M")
 
 
@@ -209,7 +208,7 @@ def write_drive_flight(
 
 def _logger_start(gps_open_s: float, rng: np.random.Generator) -> float:
     """An arbitrary logger start: the DIO's real-time clock, set roughly, Unix-like seconds."""
-    unix = gps_open_s + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S
+    unix = float(gps_to_unix(gps_open_s))
     return float(np.floor(unix + rng.uniform(-3 * 86400.0, 3 * 86400.0)))
 
 

@@ -19,12 +19,12 @@ import pandas as pd
 import tomli_w
 
 from processing.errors import BadInput
-from processing.frames import GPS_EPOCH_UNIX_S, GPS_UTC_LEAP_S
 from processing.ingest.flights import gps_to_utc_datetime
 from processing.simulation.bus_writer import BusOptions, write_drive_flight, write_strays
 from processing.simulation.effects import EFFECTS, SensorConfig, declared_aircraft
 from processing.simulation.scenarios import make_truth
 from processing.simulation.sensors import simulate_sensors
+from processing.timescale import gps_to_unix
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,7 @@ def _sounding(truth, out: Path, flight_id: str) -> Path | None:
     lat0 = float(np.degrees(truth.table["lat_rad"].to_numpy()[airborne].mean()))
     lon0 = float(np.degrees(truth.table["lon_rad"].to_numpy()[airborne].mean()))
     t0 = truth.table["gps_time_s"].iloc[0]
-    launch_unix = np.round((t0 + GPS_EPOCH_UNIX_S - GPS_UTC_LEAP_S) / 43200.0) * 43200.0
+    launch_unix = np.round(float(gps_to_unix(t0)) / 43200.0) * 43200.0
     launch = pd.Timestamp(launch_unix, unit="s", tz="UTC")
     sounding = Sounding(
         station_id="45004", station_name="FLIGHTMET SIMULATED SONDE",

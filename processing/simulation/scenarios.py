@@ -19,6 +19,7 @@ from processing import frames
 from processing.simulation.atmosphere import Atmosphere
 from processing.simulation.trajectory import FlightPlan, fly
 from processing.simulation.truth import Truth
+from processing.timescale import unix_to_gps
 
 #: Runway near Hong Kong: latitude deg, longitude deg, ellipsoidal height m of the IMU.
 DEFAULT_ORIGIN = (22.31, 113.92, 10.0)
@@ -43,7 +44,7 @@ SCENARIOS: dict[str, str] = {
 def default_start_gps_time_s(seed: int) -> float:
     """Deterministic start time of a seed's flight, GPS seconds."""
     start = DEFAULT_START_UTC + timedelta(days=int(seed))
-    return float(frames.utc_unix_to_gps_seconds(start.timestamp()))
+    return float(unix_to_gps(start.timestamp()))
 
 
 def make_truth(

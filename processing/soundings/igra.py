@@ -196,8 +196,19 @@ def parse_igra2_data(text: str, name: str) -> list[Sounding]:
     return [_data_sounding(lines, i, rows, name) for i, rows in _blocks(lines, name)]
 
 
-def _data_levels(lines: list[str], rows: list[int], name: str) -> pd.DataFrame:
-    """Level table of one raw sounding in IGRA units, with types checked."""
+def _marker_notes(raw: pd.DataFrame, markers: dict[float, str], notes: list[str]) -> None:
+    """Note how many fields of each column hold each IGRA missing marker."""
+    for col in raw.columns:
+        for value, meaning in markers.items():
+            n = int((raw[col] == value).sum())
+            if n:
+                notes.append(f"column {col}: {n} field(s) {value:g} ({meaning}): read as "
+                             "missing")
+
+
+def _data_levels(lines: list[str], rows: list[int], name: str,
+                 notes: list[str]) -> pd.DataFrame:
+    """Level table of one raw sounding in IGRA units, with types checked; markers noted."""
     for i in rows:
         line = lines[i].ljust(51)
         for col in _DATA_BLANKS:
@@ -215,6 +226,7 @@ def _data_levels(lines: list[str], rows: list[int], name: str) -> pd.DataFrame:
             name, rows[k] + 1, f"level type {int(raw['LVLTYP1'].iat[k])}"
             f"{int(raw['LVLTYP2'].iat[k])} is not one of 1x/2x/3x with x in 0-2"
         )
+    _marker_notes(raw, {-9999: "missing", -8888: "removed by quality control"}, notes)
     return raw.mask(raw.isin([-9999, -8888]))
 
 
@@ -224,7 +236,7 @@ def _data_sounding(lines: list[str], hi: int, rows: list[int], name: str) -> Sou
     nominal, launch = _times(h, hi + 1, name)
     notes: list[str] = []
     _check_level_count(h, len(rows), hi + 1, name, notes)
-    raw = _data_levels(lines, rows, name) if rows else pd.DataFrame(
+    raw = _data_levels(lines, rows, name, notes) if rows else pd.DataFrame(
         columns=[f for f, _, _ in _DATA_FIELDS], dtype="float64"
     )
     temp = raw["TEMP"] / 10.0
@@ -246,6 +258,8 @@ def _data_sounding(lines: list[str], hi: int, rows: list[int], name: str) -> Sou
         notes.append("elevation_m is the geopotential height of the surface level")
     notes.append("mixing_ratio_gkg derived from dew point and pressure (Bolton 1980)")
     lat, lon = (None if h[k] == -99999 else h[k] / 1e4 for k in ("LAT", "LON"))
+    if lat is None or lon is None:
+        notes.append(f"line {hi + 1}: header LAT/LON -99999 (missing): no position")
     return Sounding(
         station_id=h["ID"],
         lat_deg=lat,
@@ -279,7 +293,8 @@ def parse_igra2_derived(text: str, name: str) -> list[Sounding]:
     return [_derived_sounding(lines, i, rows, name) for i, rows in _blocks(lines, name)]
 
 
-def _derived_levels(lines: list[str], rows: list[int], name: str) -> pd.DataFrame:
+def _derived_levels(lines: list[str], rows: list[int], name: str,
+                    notes: list[str]) -> pd.DataFrame:
     """Level table of one derived sounding in IGRA units (NaN for -99999)."""
     for i in rows:
         line = lines[i].ljust(151)
@@ -291,6 +306,7 @@ def _derived_levels(lines: list[str], rows: list[int], name: str) -> pd.DataFram
                 )
     raw = numeric_fields(_fields(lines, rows, _DERIVED_FIELDS), [i + 1 for i in rows], name,
                          blank_ok=False)
+    _marker_notes(raw, {-99999: "missing"}, notes)
     return raw.mask(raw == -99999)
 
 
@@ -300,7 +316,7 @@ def _derived_sounding(lines: list[str], hi: int, rows: list[int], name: str) -> 
     nominal, launch = _times(h, hi + 1, name)
     notes = ["IGRA derived files carry no station position or elevation"]
     _check_level_count(h, len(rows), hi + 1, name, notes)
-    raw = _derived_levels(lines, rows, name) if rows else pd.DataFrame(
+    raw = _derived_levels(lines, rows, name, notes) if rows else pd.DataFrame(
         columns=_DERIVED_NAMES, dtype="float64"
     )
     p = raw["PRESS"] / 100.0
@@ -335,3 +351,76 @@ def _derived_sounding(lines: list[str], hi: int, rows: list[int], name: str) -> 
                   "header_line": hi + 1, "derived_parameters_raw": params},
         notes=notes,
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# station list
+
+#: igra2-station-list.txt, 1-based inclusive columns (IGRA v2 station list format)
+_STATION_FIELDS = [("ID", 1, 11), ("LATITUDE", 13, 20), ("LONGITUDE", 22, 30),
+                   ("ELEVATION", 32, 37), ("STATE", 39, 40), ("NAME", 42, 71),
+                   ("FSTYEAR", 73, 76), ("LSTYEAR", 78, 81), ("NOBS", 83, 88)]
+_STATION_RE = re.compile(r"^[A-Z]{2}[A-Z0-9]{9} +-?\d+\.\d{4} +-?\d+\.\d{4} +-?\d+\.\d ")
+STATION_COLUMNS = ("station_id", "lat_deg", "lon_deg", "elevation_m", "state", "name",
+                   "first_year", "last_year", "n_obs")
+
+
+def looks_like_igra2_stations(text: str) -> bool:
+    """True when the first non-blank lines are IGRA v2 station-list records."""
+    lines = [ln for ln in text_lines(text)[:5] if ln.strip()]
+    return bool(lines) and all(_STATION_RE.match(ln) for ln in lines)
+
+
+def read_igra2_stations(source, name: str | None = None) -> pd.DataFrame:
+    """The IGRA v2 station list (``igra2-station-list.txt``) as a table, one row per station.
+
+    Columns :data:`STATION_COLUMNS`: id, position [deg], elevation [m], state, name, first
+    and last year, number of soundings. The list's placeholders (latitude -98.8888 and
+    longitude -998.8888 of mobile stations, elevation -998.8 or -999.9, or any other value out
+    of range) are NaN; ``df.attrs["notes"]`` says how many. Use :func:`nearest_stations` to
+    find the stations near a flight.
+    """
+    text, label = read_text_source(source, name)
+    lines = text_lines(text)
+    rows = [i for i, ln in enumerate(lines) if ln.strip()]
+    if not rows:
+        raise SoundingFormatError(label, None, "empty IGRA v2 station list")
+    for i in rows:
+        if not _STATION_RE.match(lines[i]):
+            raise SoundingFormatError(label, i + 1, "not an IGRA v2 station-list record "
+                                      "(ID, latitude, longitude, elevation in fixed columns)")
+    raw = _fields(lines, rows, _STATION_FIELDS).apply(lambda c: c.str.strip())
+    numeric = numeric_fields(raw[["LATITUDE", "LONGITUDE", "ELEVATION", "FSTYEAR", "LSTYEAR",
+                                  "NOBS"]], [i + 1 for i in rows], label)
+    notes = []
+    for col, lo, hi in (("LATITUDE", -90.0, 90.0), ("LONGITUDE", -180.0, 360.0),
+                        ("ELEVATION", -500.0, 9000.0)):
+        bad = ~numeric[col].between(lo, hi)
+        if bad.any():
+            numeric.loc[bad, col] = np.nan
+            notes.append(f"{col}: {int(bad.sum())} placeholder or out-of-range value(s) "
+                         "read as missing")
+    out = pd.DataFrame({
+        "station_id": raw["ID"], "lat_deg": numeric["LATITUDE"],
+        "lon_deg": numeric["LONGITUDE"], "elevation_m": numeric["ELEVATION"],
+        "state": raw["STATE"], "name": raw["NAME"],
+        "first_year": numeric["FSTYEAR"].astype("Int64"),
+        "last_year": numeric["LSTYEAR"].astype("Int64"), "n_obs": numeric["NOBS"].astype("Int64"),
+    }).reset_index(drop=True)
+    out.attrs["notes"] = notes
+    out.attrs["source_name"] = label
+    return out
+
+
+def nearest_stations(stations: pd.DataFrame, lat_deg: float, lon_deg: float,
+                     max_distance_km: float) -> pd.DataFrame:
+    """Stations within ``max_distance_km`` of a position, nearest first, with ``distance_km``.
+
+    Great-circle (haversine) distance on the mean-radius earth, 6371.0088 km.
+    """
+    p1, p2 = np.radians(lat_deg), np.radians(stations["lat_deg"].to_numpy(float))
+    dl = np.radians(stations["lon_deg"].to_numpy(float) - lon_deg)
+    a = np.sin((p2 - p1) / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
+    dist = 2.0 * 6371.0088 * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
+    out = stations.assign(distance_km=dist)
+    return out[out["distance_km"] <= max_distance_km].sort_values("distance_km")

@@ -519,6 +519,46 @@ def numeric_fields(
     return values.astype("float64")
 
 
+#: Numbers the Wyoming and IGRA files print for a value they do not have.
+MISSING_NUMBERS: tuple[float, ...] = (-9999.0, -8888.0, -99999.0, -99.99)
+
+
+def missing_marker(text: str) -> str | None:
+    """The marker itself when ``text`` is one of the sources' missing markers, else None.
+
+    Markers: a field of asterisks (``******``, Fortran's overflow and Wyoming's unknown),
+    and the numbers of :data:`MISSING_NUMBERS` in any spelling (``-9999``, ``-9999.0``).
+    """
+    t = str(text).strip()
+    if len(t) >= 2 and set(t) == {"*"}:
+        return t
+    try:
+        value = float(t)
+    except ValueError:
+        return None
+    return t if value in MISSING_NUMBERS else None
+
+
+def mask_missing_markers(fields: pd.DataFrame, keep: tuple[str, ...] = ()
+                         ) -> tuple[pd.DataFrame, list[str]]:
+    """Blank every missing-marker field of a text table; notes say how many, per column.
+
+    Columns in ``keep`` are left alone (a marker value there may be a real value).
+    """
+    out, notes = fields.copy(), []
+    for col in fields.columns:
+        if col in keep:
+            continue
+        marks = fields[col].map(missing_marker)
+        hit = marks.notna()
+        if hit.any():
+            out.loc[hit, col] = ""
+            found = ", ".join(sorted(set(marks[hit])))
+            notes.append(f"column {col}: {int(hit.sum())} field(s) hold the missing marker "
+                         f"{found}: read as missing")
+    return out, notes
+
+
 def text_lines(text: str) -> list[str]:
     """The lines of ``text`` without terminators; LF, CRLF or CR, numbered as an editor does."""
     return re.split(r"\r\n|\r|\n", text)

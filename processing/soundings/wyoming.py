@@ -9,8 +9,15 @@ header names::
 Blank fields are missing values, so fields are cut at the header's column positions, never
 split on whitespace. The HTML page wraps the table in ``<PRE>`` after an ``<H2>`` title and
 follows it with a station block (``Station number: 72357``, ``Observation time: 990504/0000``
-as YYMMDD/HHMM, latitude, longitude, elevation [m], then sounding indices). Wind speed in
-knots is converted to m/s. THTA/THTE/THTV are not read (they follow from the rest).
+as YYMMDD/HHMM, latitude, longitude, elevation [m], then sounding indices). The same page
+saved or copied as text has no tags but the same title line (``72357 OUN Norman Observations
+at 00Z 04 May 1999``) and station block; both are read with or without HTML, and a bare
+table's title line alone gives station and time. Wind speed in knots is converted to m/s.
+THTA/THTE/THTV are not read (they follow from the rest).
+
+Missing markers (``******``, ``-9999``, ``-8888``, ``-99.99``; see
+:func:`~processing.soundings.model.missing_marker`) in a table column or a station field
+become missing values with a note; a latitude or longitude out of range is missing too.
 
 TEXT:CSV has a header row of ``quantity_unit`` names (e.g. ``wind speed_m/s``,
 ``geopotential height_m``); columns are mapped by quantity and converted by unit.
@@ -32,6 +39,8 @@ from .model import (
     SoundingFormatError,
     dewpoint_from_rh_c,
     equivalent_potential_temperature_k,
+    mask_missing_markers,
+    missing_marker,
     mixing_ratio_gkg,
     numeric_fields,
     potential_temperature_k,
@@ -61,7 +70,14 @@ _LIST_COLUMNS: dict[str, tuple[str, dict[str, float]]] = {
 _HEADER_RE = re.compile(r"^\s*PRES\s+HGHT\b")
 _DASHES_RE = re.compile(r"^-{20,}\s*$")
 _BLOCK_RE = re.compile(r"^\s*([^:<>]+?)\s*:\s*([^<>]*?)\s*$")
-_H2_RE = re.compile(r"<H2>(.*?)</H2>", re.IGNORECASE)
+_TAG_RE = re.compile(r"<[^>]*>")
+_TITLE_RE = re.compile(r"^\s*(?P<prefix>.*?)\s*\bObservations at (?P<hh>\d{2})Z (?P<dd>\d{1,2}) "
+                       r"(?P<mon>[A-Z][a-z]{2}) (?P<yyyy>\d{4})")
+_STATION_LABELS = ("Station identifier", "Station number", "Observation time",
+                   "Station latitude", "Station longitude", "Station elevation")
+#: valid range of each station coordinate (a value outside is read as missing)
+_RANGES = {"Station latitude": (-90.0, 90.0), "Station longitude": (-180.0, 360.0),
+           "Station elevation": (-500.0, 9000.0)}
 
 # TEXT:CSV quantity -> (levels column, {unit: (scale, offset)}); value = raw * scale + offset
 _TEMPERATURE_UNITS = {"C": (1.0, 0.0), "degC": (1.0, 0.0), "K": (1.0, -273.15)}
@@ -124,14 +140,26 @@ def _parse_one_textlist(lines, start, stop, name, is_html) -> Sounding:
         raise SoundingFormatError(name, units_at + 2, "expected a dashed line after the units")
     first = units_at + 2
     end = first
-    while end < stop and lines[end].strip() and not lines[end].lstrip().startswith("<"):
+    while end < stop and lines[end].strip() and not _ends_table(lines[end]):
         end += 1
     if end == first:
         raise SoundingFormatError(name, first + 1, "table has no data lines")
-    levels = _table_levels(lines[first:end], first + 1, spans, columns, units, name, units_at)
-    station = _station_block(lines, end, stop, name) if is_html else {}
-    title = _title_before(lines, start) if is_html else None
-    return _textlist_sounding(levels, end - first, station, title, name, is_html)
+    notes: list[str] = []
+    levels = _table_levels(lines[first:end], first + 1, spans, columns, units, name, units_at,
+                           notes)
+    station = _station_block(lines, end, stop)
+    title = _title_before(lines, start)
+    return _textlist_sounding(levels, end - first, station, title, name, is_html, notes)
+
+
+def _ends_table(line: str) -> bool:
+    """A line after the data rows: a tag, the station block (its heading or a field), a title.
+
+    Anything else is read as a data row, so a corrupted row is an error, not an early end.
+    """
+    text = line.lstrip()
+    return (text.startswith("<") or "Station information" in text
+            or bool(_BLOCK_RE.match(text) or _TITLE_RE.match(text)))
 
 
 def _column_spans(header: str) -> tuple[list[tuple[int, int]], list[str]]:
@@ -144,8 +172,12 @@ def _column_spans(header: str) -> tuple[list[tuple[int, int]], list[str]]:
     return spans, [m.group() for m in matches]
 
 
-def _table_levels(rows, first_line, spans, columns, units, name, units_line) -> pd.DataFrame:
-    """Cut the data rows at the column spans and convert known columns to internal units."""
+def _table_levels(rows, first_line, spans, columns, units, name, units_line,
+                  notes) -> pd.DataFrame:
+    """Cut the data rows at the column spans and convert known columns to internal units.
+
+    Missing markers become blanks first (``notes`` get how many per column).
+    """
     width = spans[-1][1]
     for k, row in enumerate(rows):
         if row[width:].strip():
@@ -159,7 +191,9 @@ def _table_levels(rows, first_line, spans, columns, units, name, units_line) -> 
     known = [c for c in columns if c in _LIST_COLUMNS]
     if "PRES" not in known:
         raise SoundingFormatError(name, first_line - 3, "table has no PRES column")
-    values = numeric_fields(fields[known], np.arange(first_line, first_line + len(rows)), name)
+    masked, marker_notes = mask_missing_markers(fields[known])
+    notes.extend(marker_notes)
+    values = numeric_fields(masked, np.arange(first_line, first_line + len(rows)), name)
     out = {}
     for col in known:
         target, factors = _LIST_COLUMNS[col]
@@ -173,8 +207,13 @@ def _table_levels(rows, first_line, spans, columns, units, name, units_line) -> 
     return pd.DataFrame(out)
 
 
-def _station_block(lines, end, stop, name) -> dict[str, tuple[str, int]]:
-    """``label -> (value, line number)`` from the station block after the table."""
+def _station_block(lines, end, stop) -> dict[str, tuple[str, int]]:
+    """``label -> (value, line number)`` from the station block after the table.
+
+    The block starts at its heading (``Station information and sounding indices``, with or
+    without HTML tags) or at a first station field, and ends at ``</PRE>`` or at the first
+    non-blank line that is not ``label: value``.
+    """
     block = {}
     inside = False
     for i in range(end, stop):
@@ -184,37 +223,79 @@ def _station_block(lines, end, stop, name) -> dict[str, tuple[str, int]]:
             continue
         if inside and line.lstrip().upper().startswith("</PRE>"):
             break
-        m = _BLOCK_RE.match(line) if inside else None
-        if m:
+        m = _BLOCK_RE.match(_TAG_RE.sub("", line))
+        if m and (inside or m.group(1) in _STATION_LABELS):
+            inside = True
             block[m.group(1)] = (m.group(2), i + 1)
+        elif inside and _TAG_RE.sub("", line).strip():
+            break
     return block
 
 
 def _title_before(lines, start) -> str | None:
-    """The last ``<H2>`` title above the table, if any."""
-    for line in reversed(lines[:start]):
-        m = _H2_RE.search(line)
-        if m:
-            return m.group(1).strip()
+    """The title line above the table (``<H2>`` or plain text), within a few lines of it."""
+    for line in reversed(lines[max(0, start - 8):start]):
+        text = _TAG_RE.sub("", line).strip()
+        if _TITLE_RE.match(text):
+            return text
+        if _BLOCK_RE.match(text):
+            break  # the station block of the table before: no title for this one
     return None
 
 
-def _block_float(block, label, name) -> float | None:
-    """A float from the station block, None when absent; malformed values raise."""
+def _title_parts(title) -> dict[str, object]:
+    """Station number, identifier, name and time from a title line (those it has)."""
+    m = _TITLE_RE.match(title or "")
+    if not m:
+        return {}
+    words = m.group("prefix").split()
+    out: dict[str, object] = {}
+    if words and words[0].isdigit():
+        out["number"] = words.pop(0)
+    if words and re.fullmatch(r"[A-Z0-9]{3,4}", words[0]):
+        out["ident"] = words.pop(0)
+    if words:
+        out["name"] = " ".join(words)
+    try:
+        month = _MONTHS.index(m.group("mon")) + 1
+        out["time"] = pd.Timestamp(year=int(m.group("yyyy")), month=month,
+                                   day=int(m.group("dd")), hour=int(m.group("hh")), tz="UTC")
+    except ValueError:
+        pass  # a title with an impossible date gives no time; the note says time is None
+    return out
+
+
+def _block_float(block, label, name, notes) -> float | None:
+    """A float from the station block; None when absent, a missing marker or out of range.
+
+    Markers and out-of-range values are noted; a malformed value raises.
+    """
     if label not in block:
         return None
     value, line = block[label]
+    if missing_marker(value):
+        notes.append(f"line {line}: {label} {value!r} is the missing marker: read as missing")
+        return None
     try:
-        return float(value)
+        number = float(value)
     except ValueError:
         raise SoundingFormatError(name, line, f"{label}: {value!r} is not a number") from None
+    lo, hi = _RANGES.get(label, (-np.inf, np.inf))
+    if not lo <= number <= hi:
+        notes.append(f"line {line}: {label} {value!r} is outside {lo:g}..{hi:g}: read as "
+                     "missing")
+        return None
+    return number
 
 
-def _block_time(block, name) -> pd.Timestamp | None:
+def _block_time(block, name, notes) -> pd.Timestamp | None:
     """Observation time ``YYMMDD/HHMM`` as a UTC Timestamp (years 1950-2049)."""
     if "Observation time" not in block:
         return None
     value, line = block["Observation time"]
+    if missing_marker(value) or not value:
+        notes.append(f"line {line}: Observation time {value!r} is missing")
+        return None
     m = re.fullmatch(r"(\d{2})(\d{2})(\d{2})/(\d{2})(\d{2})", value)
     if not m:
         raise SoundingFormatError(name, line, f"Observation time {value!r} is not YYMMDD/HHMM")
@@ -227,7 +308,7 @@ def _block_time(block, name) -> pd.Timestamp | None:
 
 
 def _station_name(title, ident, number) -> str | None:
-    """Station name from ``<H2>72357 OUN Norman Observations at ...</H2>``."""
+    """Station name from ``72357 OUN Norman Observations at ...`` (without number, ident)."""
     if not title:
         return None
     prefix = re.split(r"\s*\bObservations\b", title, maxsplit=1)[0]
@@ -235,33 +316,52 @@ def _station_name(title, ident, number) -> str | None:
     return " ".join(words) or None
 
 
-def _textlist_sounding(levels, n_rows, block, title, name, is_html) -> Sounding:
-    """Assemble the Sounding of one table with its (possibly absent) station block."""
-    ident = block.get("Station identifier", (None,))[0] or None
-    number = block.get("Station number", (None,))[0] or None
-    when = _block_time(block, name)
+def _block_text(block, label, notes) -> str | None:
+    """A text station field; None when absent, empty or a missing marker (noted)."""
+    value, line = block.get(label, (None, None))
+    if value and missing_marker(value):
+        notes.append(f"line {line}: {label} {value!r} is the missing marker: read as missing")
+        return None
+    return value or None
+
+
+def _textlist_sounding(levels, n_rows, block, title, name, is_html, notes) -> Sounding:
+    """Assemble the Sounding of one table with its (possibly absent) station block and title."""
+    parts = _title_parts(title)
+    ident = _block_text(block, "Station identifier", notes) or parts.get("ident")
+    number = _block_text(block, "Station number", notes) or parts.get("number")
+    when = _block_time(block, name, notes)
     indices = {}
     for label, (value, _) in block.items():
         if label.startswith("Station") or label == "Observation time":
             continue
         try:
-            indices[label] = float(value)
+            indices[label] = None if missing_marker(value) else float(value)
         except ValueError:
             indices[label] = value
-    notes = []
     if not block:
-        notes.append("no station information in the source: station fields and time are None")
-    elif when is not None:
+        got = [w for w, k in (("station", "number"), ("identifier", "ident"), ("time", "time"))
+               if k in parts]
+        notes.append("no station information in the source: position and elevation are None"
+                     + (f"; {', '.join(got)} from the title line" if got else
+                        ", and no title line gives station or time"))
+    if when is None and "time" in parts:
+        when = parts["time"]
+        if block:
+            notes.append("observation time from the title line (the station block has none)")
+    if when is not None:
         notes.append("launch_time is the nominal observation time (TEXT:LIST has no release time)")
+    else:
+        notes.append("no observation time in the source: launch_time is None")
     metadata = {"station_identifier": ident, "station_number": number, "title": title}
     if indices:
         metadata["indices"] = indices
     return Sounding(
         station_id=number or ident,
         station_name=_station_name(title, ident, number),
-        lat_deg=_block_float(block, "Station latitude", name),
-        lon_deg=_block_float(block, "Station longitude", name),
-        elevation_m=_block_float(block, "Station elevation", name),
+        lat_deg=_block_float(block, "Station latitude", name, notes),
+        lon_deg=_block_float(block, "Station longitude", name, notes),
+        elevation_m=_block_float(block, "Station elevation", name, notes),
         launch_time=when,
         nominal_time=when,
         source_format=FORMAT_TEXTLIST if is_html else FORMAT_TEXTLIST_TABLE,
@@ -335,16 +435,39 @@ def parse_wyoming_textcsv(text: str, name: str) -> list[Sounding]:
         raise SoundingFormatError(name, 2, "TEXT:CSV file has no data rows")
     fields = pd.DataFrame(rows, columns=header)
     numeric = [c for c, (t, _, _) in mapping.items() if t != "time"]
-    values = numeric_fields(fields[numeric], numbers, name)
+    masked, notes = _csv_markers(fields[numeric], mapping)
+    values = numeric_fields(masked, numbers, name)
     table = pd.DataFrame(
         {mapping[c][0]: values[c] * mapping[c][1] + mapping[c][2] for c in numeric}
     )
     table["time"] = _csv_times(fields, mapping, numbers, name)
     table["line"] = numbers
     return [
-        _csv_sounding(group, name, ignored)
+        _csv_sounding(group, name, ignored, notes)
         for _, group in table.groupby((table["time"] != table["time"].shift()).cumsum(), sort=False)
     ]
+
+
+def _csv_markers(fields: pd.DataFrame, mapping) -> tuple[pd.DataFrame, list[str]]:
+    """Missing markers blanked; a longitude of -99.99 only where the latitude is missing too.
+
+    -99.99 is Wyoming's unknown position, but also a real longitude (99.99 W), so it is taken
+    as a marker only when the latitude beside it is one (a latitude cannot be -99.99).
+    """
+    lon = [c for c in fields.columns if mapping[c][0] == "lon_deg"]
+    lat = [c for c in fields.columns if mapping[c][0] == "lat_deg"]
+    masked, notes = mask_missing_markers(fields, keep=tuple(lon))
+    if lon:
+        lat_missing = (masked[lat[0]].str.strip() == "") if lat else True
+        raw = fields[lon[0]]
+        marks = raw.map(missing_marker)
+        ambiguous = marks.map(lambda m: m is not None and set(m) != {"*"} and float(m) == -99.99)
+        hit = marks.notna() & (~ambiguous | lat_missing)
+        if hit.any():
+            masked.loc[hit, lon[0]] = ""
+            notes.append(f"column {lon[0]}: {int(hit.sum())} field(s) hold the missing marker "
+                         f"{', '.join(sorted(set(raw[hit].str.strip())))}: read as missing")
+    return masked, notes
 
 
 def _csv_times(fields, mapping, numbers, name) -> pd.Series:
@@ -363,17 +486,38 @@ def _csv_times(fields, mapping, numbers, name) -> pd.Series:
     return times
 
 
-def _csv_sounding(group: pd.DataFrame, name: str, ignored: list[str]) -> Sounding:
+def _csv_position(group: pd.DataFrame, notes: list[str]) -> tuple[float | None, float | None]:
+    """Launch position: the first row's, None where missing or out of range (noted)."""
+    out = []
+    for col, (lo, hi) in (("lat_deg", (-90.0, 90.0)), ("lon_deg", (-180.0, 360.0))):
+        value = group[col].iloc[0] if col in group else np.nan
+        if not np.isfinite(value):
+            out.append(None)
+            if col in group:
+                notes.append(f"{col} is missing in the source: None")
+        elif not lo <= value <= hi:
+            notes.append(f"{col} {value:g} is outside {lo:g}..{hi:g}: read as missing")
+            out.append(None)
+        else:
+            out.append(float(value))
+    return out[0], out[1]
+
+
+def _csv_sounding(group: pd.DataFrame, name: str, ignored: list[str],
+                  marker_notes: list[str]) -> Sounding:
     """One Sounding from the CSV rows sharing a launch time."""
     first = group.iloc[0]
     when = first["time"]
-    notes = ["TEXT:CSV gives no station identifier, name or elevation"]
+    notes = ["TEXT:CSV gives no station identifier, name or elevation", *marker_notes]
     if ignored:
         notes.append("ignored column(s): " + ", ".join(ignored))
+    lat, lon = _csv_position(group, notes)
+    if pd.isna(when):
+        notes.append("no time column in the source: launch_time is None")
     return Sounding(
         station_id=None,
-        lat_deg=first.get("lat_deg"),
-        lon_deg=first.get("lon_deg"),
+        lat_deg=lat,
+        lon_deg=lon,
         launch_time=None if pd.isna(when) else when,
         source_format=FORMAT_TEXTCSV,
         source_name=name,
