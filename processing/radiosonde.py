@@ -137,24 +137,69 @@ def _utc_iso(gps_s: float) -> str:
     return pd.Timestamp(gps_to_datetime(gps_s)).isoformat()
 
 
+@dataclass
+class SoundingMatch:
+    """Whether a sounding fits a flight or profile, and why not when it does not.
+
+    ``hours_apart``: flight (or profile) time minus launch time [h], positive when the sonde
+    went up before; ``distance_km`` None when a position is missing on either side;
+    ``reason`` None for a match, else one of ``no launch time``, ``no position``, ``too far:
+    ...``, ``too long before: ...``, ``too long after: ...`` with the figures.
+    """
+
+    matched: bool
+    hours_apart: float | None
+    distance_km: float | None
+    reason: str | None
+    note: str | None = None
+
+
+def match_sounding(sounding: Sounding, when_gps_s: float, lat_deg: float | None,
+                   lon_deg: float | None, max_distance_km: float, max_time_h: float,
+                   require_position: bool = False) -> SoundingMatch:
+    """Match one sounding to an instant (GPS seconds) and a place; say why when it fails.
+
+    Without a position on either side the match is on time alone (``note`` says so) unless
+    ``require_position``, when it fails with ``no position``.
+    """
+    if sounding.launch_time is None:
+        return SoundingMatch(False, None, None, "no launch time")
+    dt_h = (when_gps_s - gps_seconds(sounding.launch_time)) / 3600.0
+    if dt_h > max_time_h:
+        return SoundingMatch(False, dt_h, None, f"too long before: launched {dt_h:.2f} h "
+                             f"before (limit {max_time_h:g} h)")
+    if -dt_h > max_time_h:
+        return SoundingMatch(False, dt_h, None, f"too long after: launched {-dt_h:.2f} h "
+                             f"after (limit {max_time_h:g} h)")
+    if sounding.lat_deg is None or sounding.lon_deg is None or lat_deg is None \
+            or lon_deg is None:
+        side = "the sounding" if sounding.lat_deg is None or sounding.lon_deg is None \
+            else "the aircraft"
+        if require_position:
+            return SoundingMatch(False, dt_h, None, f"no position: {side} has none")
+        return SoundingMatch(True, dt_h, None, None,
+                             f"no position ({side} has none): matched on time alone")
+    dist = great_circle_km(lat_deg, lon_deg, sounding.lat_deg, sounding.lon_deg)
+    if dist > max_distance_km:
+        return SoundingMatch(False, dt_h, dist, f"too far: {dist:.1f} km away (limit "
+                             f"{max_distance_km:g} km)")
+    return SoundingMatch(True, dt_h, dist, None)
+
+
 def _match(profile_mid_s, lat, lon, soundings, max_distance_km, max_time_h):
-    """(sounding index, distance km or None, time offset h, notes) of the best match or None."""
-    best, notes = None, []
+    """(sounding index, distance km or None, time offset h) of the best match or None, and
+    per sounding the reason it did not match (or the note of its match)."""
+    best, why = None, {}
     for k, s in enumerate(soundings):
-        if s.launch_time is None:
-            notes.append(f"sounding {k} ({s.source_name}) has no launch time: not matched")
+        m = match_sounding(s, profile_mid_s, lat, lon, max_distance_km, max_time_h)
+        if not m.matched:
+            why[k] = m.reason
             continue
-        dt_h = (profile_mid_s - gps_seconds(s.launch_time)) / 3600.0
-        if abs(dt_h) > max_time_h:
-            continue
-        dist = None
-        if s.lat_deg is not None and s.lon_deg is not None and lat is not None:
-            dist = great_circle_km(lat, lon, s.lat_deg, s.lon_deg)
-            if dist > max_distance_km:
-                continue
-        if best is None or abs(dt_h) < abs(best[2]):
-            best = (k, dist, dt_h)
-    return best, notes
+        if m.note:
+            why[k] = m.note
+        if best is None or abs(m.hours_apart) < abs(best[2]):
+            best = (k, m.distance_km, m.hours_apart)
+    return best, why
 
 
 # --------------------------------------------------------------------------- statistics
@@ -287,7 +332,9 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
     """radiosonde.json for one flight: every profile matched to a sounding, with statistics.
 
     ``navigation`` (``gps_time_s, lat_deg, lon_deg``) gives positions when the temperature
-    table has none. ``profiles`` is empty when nothing matched (``notes`` say why).
+    table has none. ``profiles`` is empty when nothing matched (``notes`` say why);
+    ``unmatched`` lists, per profile, every sounding that did not match and why
+    (:func:`match_sounding`), and the soundings matched on time alone.
     """
     tab = temperature_product.sort_values("gps_time_s").reset_index(drop=True)
     lat, lon = _position(tab, navigation)
@@ -307,7 +354,7 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
                        "launch_time": None if s.launch_time is None
                        else s.launch_time.isoformat(), "source_name": s.source_name}
                       for k, s in enumerate(soundings)],
-        "profiles": [], "summary": {}, "notes": [],
+        "profiles": [], "summary": {}, "notes": [], "unmatched": [],
     }
     if lat is None:
         result["notes"].append("no aircraft position: soundings matched on time only")
@@ -321,11 +368,16 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
         mid = 0.5 * (prof.start_s + prof.end_s)
         plat = float(np.nanmean(part["lat_deg"])) if lat is not None and len(part) else None
         plon = float(np.nanmean(part["lon_deg"])) if lat is not None and len(part) else None
-        match, notes = _match(mid, plat, plon, soundings, max_distance_km, max_time_h)
-        result["notes"].extend(x for x in notes if x not in result["notes"])
+        match, why = _match(mid, plat, plon, soundings, max_distance_km, max_time_h)
+        for k, reason in why.items():
+            if match is None or k != match[0] or reason.startswith("no position"):
+                result["unmatched"].append({"profile": n, "sounding": k, "reason": reason})
         if match is None or len(part) < 10:
-            result["notes"].append(f"profile {n} ({prof.kind}, {_utc_iso(mid)}): no sounding "
-                                   f"within {max_distance_km:g} km and {max_time_h:g} h")
+            reasons = "; ".join(f"sounding {k} ({soundings[k].source_name}): {r}"
+                                for k, r in why.items()) or "no sounding given"
+            result["notes"].append(f"profile {n} ({prof.kind}, {_utc_iso(mid)}): "
+                                   + (f"only {len(part)} good sample(s)" if match is not None
+                                      else f"no sounding matched ({reasons})"))
             continue
         k, dist, dt_h = match
         t_sonde = sonde_temperature(part, soundings[k], coordinate, geoid_undulation_m)
@@ -375,7 +427,8 @@ def radiosonde_stage(state, **options) -> None:
                                 "lon_deg": gps["lon_deg"]})
     result = compare_flight(temp, state.soundings, nav, **options)
     state.report["radiosonde"] = {"profiles": len(result["profiles"]),
-                                  "summary": result["summary"], "notes": result["notes"]}
+                                  "summary": result["summary"], "notes": result["notes"],
+                                  "unmatched": result["unmatched"]}
     if result["profiles"]:
         state.documents["radiosonde"] = result
 

@@ -96,6 +96,9 @@ class FlightsOut(BaseModel):
 class SoundingsOut(BaseModel):
     soundings: list[dict[str, Any]]
     matched: list[dict[str, Any]]
+    unmatched: list[dict[str, Any]] = Field(
+        default_factory=list, description="soundings matched to no flight, each with the "
+        "reason: no launch time, too long before/after (hours), too far (km)")
     jobs: list[str]
 
 

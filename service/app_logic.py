@@ -344,9 +344,22 @@ def flight_document(ctx: Context, flight_id: str, name: str) -> dict:
                              "compare with radiosondes",
                "diagnosis": "the diagnosis was not run for this result (settings.diagnose "
                             "off when it was processed)"}
+        reason = why.get(name, "not produced")
+        if name == "radiosonde" and "report" in res.documents:
+            reason = _radiosonde_why(ctx, res) or reason
         raise NotFound(f"flight {flight_id} has no {name}.json in processing version "
-                       f"{res.processing_version}: {why.get(name, 'not produced')}")
+                       f"{res.processing_version}: {reason}")
     return json.loads(ctx.storage.read_bytes(f"{res.storage_key}/{name}.json"))
+
+
+def _radiosonde_why(ctx: Context, res) -> str | None:
+    """Why the chain compared no profile with a sounding, from the result's report.json."""
+    rep = json.loads(ctx.storage.read_bytes(f"{res.storage_key}/report.json")).get("radiosonde")
+    if not isinstance(rep, dict):
+        return None
+    if "skipped" in rep:
+        return f"the comparison was skipped: {rep['skipped']}"
+    return "; ".join(rep.get("notes") or []) or None
 
 
 # ------------------------------------------------------------------------------ soundings
@@ -360,23 +373,33 @@ def haversine_km(lat1, lon1, lat2, lon2) -> float:
 
 def match(ctx: Context, snd: SoundingRow, fl: Flight) -> SoundingMatch | None:
     """A match when the sounding is near the flight in time and, when both are known, place."""
+    return match_why(ctx, snd, fl)[0]
+
+
+def match_why(ctx: Context, snd: SoundingRow, fl: Flight) -> tuple[SoundingMatch | None, str]:
+    """(the match or None, why not: no launch time, too long before/after, too far)."""
     if snd.launch_time is None:
-        return None
+        return None, "no launch time"
     launch = snd.launch_time if snd.launch_time.tzinfo else snd.launch_time.replace(
         tzinfo=dt.UTC)
     start = fl.utc_start if fl.utc_start.tzinfo else fl.utc_start.replace(tzinfo=dt.UTC)
     end = fl.utc_end if fl.utc_end.tzinfo else fl.utc_end.replace(tzinfo=dt.UTC)
     mid = start + (end - start) / 2
-    hours = abs((launch - mid).total_seconds()) / 3600.0
-    if hours > ctx.settings.sounding_match_hours:
-        return None
+    signed = (mid - launch).total_seconds() / 3600.0
+    hours = abs(signed)
+    limit_h = ctx.settings.sounding_match_hours
+    if hours > limit_h:
+        side = "before" if signed > 0 else "after"
+        return None, (f"too long {side}: launched {hours:.2f} h {side} flight {fl.id} "
+                      f"(limit {limit_h:g} h)")
     dist = None
     if None not in (snd.lat_deg, snd.lon_deg, fl.lat_deg, fl.lon_deg):
         dist = haversine_km(snd.lat_deg, snd.lon_deg, fl.lat_deg, fl.lon_deg)
         if dist > ctx.settings.sounding_match_km:
-            return None
+            return None, (f"too far: {dist:.1f} km from flight {fl.id} (limit "
+                          f"{ctx.settings.sounding_match_km:g} km)")
     return SoundingMatch(sounding_id=snd.id, flight_id=fl.id, distance_km=dist,
-                         hours_apart=round(hours, 3))
+                         hours_apart=round(hours, 3)), ""
 
 
 def add_sounding(ctx: Context, tmp: Path, sha256: str, filename: str,
@@ -398,9 +421,12 @@ def add_sounding(ctx: Context, tmp: Path, sha256: str, filename: str,
             if s.get(SoundingRow, row.id) is None:
                 s.add(row)
         s.flush()
+        why: dict[str, list[tuple[float, str]]] = {row.id: [] for row in rows}
         for fl in s.scalars(select(Flight)):
             for row in rows:
-                m = match(ctx, row, fl)
+                m, reason = match_why(ctx, row, fl)
+                if m is None:
+                    why[row.id].append((_hours_from(row, fl), reason))
                 if m is not None and s.get(SoundingMatch, (row.id, fl.id)) is None:
                     s.add(m)
                 if m is not None:
@@ -409,7 +435,19 @@ def add_sounding(ctx: Context, tmp: Path, sha256: str, filename: str,
                     dumps.add(fl.dump_id)
     jobs = [ensure_job(ctx, d, "sounding", force=True)[0] for d in sorted(dumps)] \
         if reprocess else []
-    return {"soundings": [_sounding_out(r) for r in rows], "matched": matched, "jobs": jobs}
+    hit = {m["sounding_id"] for m in matched}
+    unmatched = [{"sounding_id": r.id, "reason": min(why[r.id])[1] if why[r.id] else
+                  "no flight in the catalog to match"} for r in rows if r.id not in hit]
+    return {"soundings": [_sounding_out(r) for r in rows], "matched": matched,
+            "unmatched": unmatched, "jobs": jobs}
+
+
+def _hours_from(snd: SoundingRow, fl: Flight) -> float:
+    """Hours between a launch and a flight's start (the nearest flight explains a miss)."""
+    if snd.launch_time is None:
+        return math.inf
+    launch = snd.launch_time.replace(tzinfo=None)
+    return abs((fl.utc_start.replace(tzinfo=None) - launch).total_seconds()) / 3600.0
 
 
 def _sounding_row(sha: str, key: str, i: int, snd) -> SoundingRow:

@@ -20,7 +20,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from processing.frames import gps_seconds_to_utc
+from processing.timescale import gps_seconds_to_utc
 from service.errors import InvalidRequest, NotFound
 
 FORMATS = ("json", "csv", "parquet")

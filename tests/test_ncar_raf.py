@@ -11,12 +11,12 @@ NCAR's choices reproduced here (nimbus gust.c, Ranadu WindProcessor):
 
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from processing import airdata as ad
 from processing import wind as wd
-from processing.adapters.ncar_raf import list_variables, read_ncar_raf
-from processing.frames import euler_to_dcm
+from processing.adapters.ncar_raf import list_variables, read_ncar_raf, recompute_wind
 from tests.shared_data import data_file
 
 RAF_PARTS = ("flights", "ncar_raf_ideas4_rf04", "RAFdata.nc")
@@ -33,40 +33,11 @@ def rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def euler_rates(df):
-    """Pitch and heading rates (rad/s) by central differences of the 1 Hz series."""
-    dt = np.gradient((df.index - df.index[0]).total_seconds().to_numpy())
-    pitch = np.radians(df.pitch_deg.to_numpy())
-    heading = np.unwrap(np.radians(df.heading_deg.to_numpy()))
-    return np.gradient(pitch) / dt, np.gradient(heading) / dt
-
-
-def ground_velocity(df, source):
-    if source == "gps":
-        return df.gps_vn_ms.to_numpy(), df.gps_ve_ms.to_numpy()
-    if source == "irs":
-        return df.irs_vn_ms.to_numpy(), df.irs_ve_ms.to_numpy()
-    ins = df[["irs_vn_ms", "irs_ve_ms"]].to_numpy()
-    gps = df[["gps_vn_ms", "gps_ve_ms"]].to_numpy()
-    fused = wd.complementary_velocity(ins, gps, sample_rate_hz=1.0, tau_s=120.0)
-    return fused[:, 0], fused[:, 1]
-
-
 def flightmet_wind(df, source="complementary", boom_m=BOOM_M, heading_offset_deg=0.0):
     """wind_ned on the file's inputs: (N, 3) NED and the pieces to cross-check it."""
-    roll, pitch = np.radians(df.roll_deg.to_numpy()), np.radians(df.pitch_deg.to_numpy())
-    heading = np.radians(df.heading_deg.to_numpy() + heading_offset_deg)
-    pitch_rate, heading_rate = euler_rates(df)
-    c_nb = euler_to_dcm(roll, pitch, heading)
-    w_nb = wd.body_rates_from_euler_rates(roll, pitch, 0.0, pitch_rate, heading_rate)
-    vn, ve = ground_velocity(df, source)
-    vd_gps = -df.gps_rate_of_climb_ms.to_numpy()
-    roc = wd.gps_rate_of_climb_at_imu(vd_gps, c_nb, w_nb, np.array([BOOMGPS_M, 0.0, 0.0]))
-    v_imu = np.stack([vn, ve, -roc], axis=1)
-    v_rel = ad.air_velocity_body(df.tas_ms.to_numpy(), np.radians(df.attack_deg.to_numpy()),
-                                 np.radians(df.sideslip_deg.to_numpy()))
-    w = wd.wind_ned(v_imu, c_nb, w_nb, np.array([boom_m, 0.0, 0.0]), v_rel)
-    return w, (roll, pitch, heading, pitch_rate, heading_rate, vn, ve)
+    res = recompute_wind(df, boom_m, BOOMGPS_M, source, tau_s=120.0,
+                         heading_offset_deg=heading_offset_deg)
+    return res.wind_ned, res.pieces
 
 
 def compare_with_ncar(df, w_ned):
@@ -90,6 +61,7 @@ def test_reader_columns_units_and_metadata(raf):
     variables = list_variables(data_file(*RAF_PARTS))
     assert (variables.loc[variables.name != "Time", "fill_value"] == -32767.0).all()
     assert len(raf) == 301 and not raf.isna().any().any()
+    assert (raf["raf_flags"] == 0).all()  # in flight at 7-9 km: nothing flagged
     assert str(raf.index[0]) == "2013-10-01 20:10:00+00:00"
     assert str(raf.index[-1]) == "2013-10-01 20:15:00+00:00"
     assert "PRELIMINARY" in raf.attrs["global"]["WARNING"]
@@ -243,3 +215,92 @@ def test_flow_angles_are_linear_in_pressure_ratio(raf):
     assert alpha_m.residual_rms_deg < 1e-3
     recomputed = ad.flow_angle_deg(raf.p_beta_pa, q, beta.c0_deg, beta.c1_deg)
     assert rms(recomputed - raf.sideslip_deg) < 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# nimbus's own test files: the ground placeholders (IDEAS-4 rf02, 45 s at Jeffco) and the
+# high-rate layout (hrt.nc, EPIC2001: VAR0-4 at 5 Hz, VAR5-9 at 25 Hz, values that are the
+# sample's own time in seconds plus 0 or 500, so each sample says where it belongs)
+
+GROUND_PARTS = ("flights", "ncar_nimbus_tests", "IDEAS-4rf02-expected.nc")
+HRT_PARTS = ("flights", "ncar_nimbus_tests", "hrt.nc")
+
+
+def test_ground_placeholders_are_flagged_and_not_measurements():
+    from processing.adapters.ncar_raf import (
+        FLAG_FLOW_ANGLE_PLACEHOLDER,
+        FLAG_GROUND,
+        FLAG_QC_CLAMPED,
+        FLAG_WIND_PLACEHOLDER,
+    )
+
+    path = data_file(*GROUND_PARTS)
+    raw = read_ncar_raf(path, mask_placeholders=False)
+    df = read_ncar_raf(path)
+    assert len(df) == 45
+    # weight on wheels all 45 s; WSC = WDC = 0, QCXC = 0.01 hPa, ATTACK = SSLIP = 0 in the file
+    assert (raw.weight_on_wheels == 1.0).all()
+    assert (raw.wind_speed_ms == 0).all() and (raw.wind_from_deg == 0).all()
+    assert np.allclose(raw.impact_pressure_pa, 1.0) and (raw.attack_deg == 0).all()
+    for bit in (FLAG_GROUND, FLAG_WIND_PLACEHOLDER, FLAG_QC_CLAMPED,
+                FLAG_FLOW_ANGLE_PLACEHOLDER):
+        assert ((df.raf_flags & bit) != 0).all()
+    assert df.attrs["flag_counts"]["on_ground"] == 45
+    # placeholders are NaN, measurements stay (static pressure, ambient temperature)
+    for col in ("wind_speed_ms", "wind_from_deg", "impact_pressure_pa", "tas_ms",
+                "attack_deg", "sideslip_deg"):
+        assert df[col].isna().all(), col
+    assert df.static_pressure_pa.between(82000, 82100).all()
+    # nimbus fill values (EWX, DPXC all 45 samples here) are NaN and flagged
+    assert df.dew_point_k.isna().all() and (df.raf_flags & 1 != 0).all()
+    # the wind recomputation skips them all and says so
+    res = recompute_wind(raw, BOOM_M, BOOMGPS_M)
+    assert np.isnan(res.wind_ned).all()
+    assert res.skipped == {"total": 45, "on_ground": 45, "missing_input": 0}
+
+
+def test_ground_from_speed_without_wow(raf):
+    """Without WOW the ground phase is GPS speed < 15 m/s and TAS < 30 m/s: the RAFdata.nc
+    flight at 230 m/s has none; the same file slowed down to taxi speed is all ground."""
+    from processing.adapters.ncar_raf import flag_ground_placeholders
+
+    assert "weight_on_wheels" not in raf and (raf.raf_flags == 0).all()
+    slow = raf.assign(gps_vn_ms=raf.gps_vn_ms * 0.02, gps_ve_ms=raf.gps_ve_ms * 0.02,
+                      tas_ms=raf.tas_ms * 0.05)
+    flagged = flag_ground_placeholders(slow.drop(columns="raf_flags"))
+    assert (flagged.raf_flags & 2 != 0).all()
+    assert recompute_wind(flagged, BOOM_M, BOOMGPS_M).skipped["on_ground"] == len(raf)
+
+
+def test_high_rate_variables_at_their_own_rate():
+    from processing.adapters.ncar_raf import read_ncar_raf_rates
+
+    path = data_file(*HRT_PARTS)
+    rates = read_ncar_raf_rates(path)
+    assert sorted(rates) == [5, 25]
+    for rate, cols in ((5, [f"VAR{k}" for k in range(5)]),
+                       (25, [f"VAR{k}" for k in range(5, 10)])):
+        t = rates[rate]
+        assert list(t.columns) == cols and len(t) == 60 * rate
+        seconds = (t.index - pd.Timestamp("2001-09-20 16:00:00", tz="UTC")).total_seconds()
+        # each sample holds its own time (+500 s for VAR5): the offsets k/rate are nimbus's
+        # (exact to float32 storage, 1e-4 s at 960)
+        offset = 500.0 if rate == 25 else 0.0
+        np.testing.assert_allclose(t[cols[0]].to_numpy() - offset, seconds, atol=1e-4)
+        assert np.allclose(np.diff(seconds), 1.0 / rate)
+    # the 1 Hz table keeps them apart and says so; on request it carries their 1 s means
+    apart = read_ncar_raf(path, keep_unmapped=True)
+    assert apart.shape[1] == 1 and "raf_flags" in apart  # no 1 Hz variable in this file
+    assert apart.attrs["high_rate"] == {**{f"VAR{k}": 5 for k in range(5)},
+                                        **{f"VAR{k}": 25 for k in range(5, 10)}}
+    means = read_ncar_raf(path, keep_unmapped=True, high_rate="mean")
+    # mean of i + k/5 over k = i + 0.4; of 500 + i + k/25 = 500 + i + 0.48
+    np.testing.assert_allclose(means.VAR0, np.arange(60) + 0.4, atol=1e-4)
+    np.testing.assert_allclose(means.VAR5, 500 + np.arange(60) + 0.48, atol=1e-4)
+    assert means.attrs["columns"]["VAR5"]["resampled_from_hz"] == 25
+
+
+def test_size_distributions_are_listed_not_dropped_silently():
+    df = read_ncar_raf(data_file(*GROUND_PARTS))
+    assert any(s.startswith("A1DC_LWIO ('Time', 'sps1', 'Vector64')")
+               for s in df.attrs["skipped"])

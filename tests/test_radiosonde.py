@@ -182,11 +182,28 @@ def test_no_match_far_away_or_late_and_sounding_without_time():
     radiosonde_stage(state)
     assert "radiosonde" not in state.documents
     notes = " ".join(state.report["radiosonde"]["notes"])
-    assert "no sounding within 100 km and 3 h" in notes and "no launch time" in notes
+    assert "no sounding matched" in notes and "no launch time" in notes
+    # each unmatched sounding says why, with the figure: the descent's middle is 5 h after
+    # the launch plus half its duration, so "too long before" by 5.0-5.3 h
+    why = {u["sounding"]: u["reason"] for u in state.report["radiosonde"]["unmatched"]}
+    assert why[1] == "no launch time"
+    hours = float(why[0].split("launched ")[1].split(" h")[0])
+    assert why[0].startswith("too long before") and 5.0 < hours < 5.3
+    assert "(limit 3 h)" in why[0]
     far = reference.replace(lat_deg=reference.lat_deg + 2.0)  # 222 km north
     doc = compare_flight(state.products["temperature"], [far], max_time_h=6.0,
                          navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
     assert doc["profiles"] == []
+    [far_why] = {u["reason"] for u in doc["unmatched"]}
+    # 2 deg of latitude on the 6371 km sphere is 222.4 km; the profile's mean position
+    # lies within a few km of the launch site (the same 3 km the match below allows)
+    km = float(far_why.split("too far: ")[1].split(" km")[0])
+    assert km == pytest.approx(222.0, abs=3.0) and far_why.endswith("(limit 100 km)")
+    nowhere = reference.replace(lat_deg=None, lon_deg=None)
+    doc = compare_flight(state.products["temperature"], [nowhere], max_time_h=6.0,
+                         navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
+    assert doc["profiles"] and doc["unmatched"][0]["reason"].startswith(
+        "no position (the sounding has none): matched on time alone")
     doc = compare_flight(state.products["temperature"], [far], max_time_h=6.0,
                          max_distance_km=300.0,
                          navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
