@@ -133,7 +133,8 @@ SOUNDING_DOC = {"requestBody": {"required": True, "content": {"multipart/form-da
 PRODUCT_CONTENT = {200: {"description": "the rows", "content": {
     "application/json": {"schema": {"type": "object"}},
     "text/csv": {"schema": {"type": "string"}},
-    "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}}}}
+    "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}},
+    "application/x-netcdf": {"schema": {"type": "string", "format": "binary"}}}}}
 
 
 # ------------------------------------------------------------------------------ metrics
@@ -341,7 +342,7 @@ Vars = Annotated[str | None, Query(description="comma-separated variable names")
 Rate = Annotated[int | None, Query(
     description="20, 5 or 1 Hz, by block averaging (default: the product's own rate)",
     json_schema_extra={"enum": [20, 5, 1]})]
-Format = Literal["json", "csv", "parquet"]
+Format = Literal["json", "csv", "parquet", "netcdf"]
 
 
 def _product_response(ctx, flight_id, product, start, end, vars, rate, fmt) -> Response:

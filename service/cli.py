@@ -76,6 +76,18 @@ def cmd_diagnose(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from processing.export_netcdf import export_flight
+
+    attrs = dict(a.split("=", 1) for a in args.attr if "=" in a)
+    bad = [a for a in args.attr if "=" not in a]
+    if bad:
+        print(f"flightmet: --attr needs KEY=VALUE, got {bad[0]!r}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(export_flight(args.flight_dir, args.out, attrs))
+    return 0
+
+
 def summarise_flight(flight) -> dict:
     """A few figures of an ingested flight, for a person at a terminal."""
     r = flight.report
@@ -226,6 +238,15 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("--alpha", type=float, default=0.01,
                     help="false-alarm probability per iteration (default 0.01)")
     dg.set_defaults(func=cmd_diagnose)
+
+    ex = sub.add_parser("export", help="write one processed flight as a CF netCDF file")
+    ex.add_argument("flight_dir", metavar="FLIGHT_DIR",
+                    help="one flight's folder as `flightmet process` writes it")
+    ex.add_argument("--format", choices=("netcdf",), default="netcdf")
+    ex.add_argument("--out", required=True, help="the .nc file to write")
+    ex.add_argument("--attr", action="append", default=[], metavar="KEY=VALUE",
+                    help="a global attribute (institution, creator_name, project, license...)")
+    ex.set_defaults(func=cmd_export)
 
     d = sub.add_parser("demo", help="simulate a short flight and read it back")
     d.add_argument("--scenario", default="short")

@@ -23,10 +23,10 @@ import pyarrow.parquet as pq
 from processing.timescale import gps_seconds_to_utc
 from service.errors import InvalidRequest, NotFound
 
-FORMATS = ("json", "csv", "parquet")
+FORMATS = ("json", "csv", "parquet", "netcdf")
 RATES_HZ = (20, 5, 1)
 MEDIA = {"json": "application/json", "csv": "text/csv; charset=utf-8",
-         "parquet": "application/vnd.apache.parquet"}
+         "parquet": "application/vnd.apache.parquet", "netcdf": "application/x-netcdf"}
 TIME_COLUMNS = ("gps_time_s", "time")
 
 #: The columns of each queryable product, as the interface names them.
@@ -173,6 +173,8 @@ def encode(df: pd.DataFrame, fmt: str, meta: dict, query: dict) -> bytes:
     """The rows in ``fmt``; Parquet keeps the product's provenance metadata."""
     if fmt == "csv":
         return df.to_csv(index=False, date_format="%Y-%m-%dT%H:%M:%S.%fZ").encode()
+    if fmt == "netcdf":
+        return _netcdf(df, meta, query)
     if fmt == "parquet":
         table = pa.Table.from_pandas(df, preserve_index=False)
         md = {**meta, **(table.schema.metadata or {}),
@@ -192,3 +194,23 @@ def encode(df: pd.DataFrame, fmt: str, meta: dict, query: dict) -> bytes:
                   if k.startswith(b"flightmet.") and k != b"flightmet.provenance"}
     doc = {**query, "rows": len(df), "provenance": provenance, "columns": data}
     return json.dumps(doc, allow_nan=False).encode()
+
+
+def _netcdf(df: pd.DataFrame, meta: dict, query: dict) -> bytes:
+    """The rows as CF netCDF (processing.export_netcdf), provenance in global attributes."""
+    from processing.export_netcdf import ExportError, dataset_bytes, flight_dataset
+
+    provenance = {k.decode()[len("flightmet."):]: v.decode() for k, v in meta.items()
+                  if k.startswith(b"flightmet.")}
+    if "provenance" in provenance:
+        provenance["provenance"] = json.loads(provenance["provenance"])
+    if "time" not in df and "gps_time_s" in df:
+        df = df.assign(time=pd.to_datetime(gps_seconds_to_utc(df["gps_time_s"].to_numpy()),
+                                           utc=True))
+    try:
+        ds = flight_dataset(query["flight_id"], {query["product"]: df},
+                            {query["product"]: provenance},
+                            {"flightmet_query": json.dumps(query)})
+    except ExportError as exc:
+        raise InvalidRequest(f"format=netcdf: {exc}") from exc
+    return dataset_bytes(ds)

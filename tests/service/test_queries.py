@@ -9,11 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from processing.provenance import PROCESSING_VERSION, with_time_columns, write_product
-from service.catalog.db import session_scope
-from service.catalog.models import Dump, Flight, Job, Result, utcnow
+from processing.provenance import PROCESSING_VERSION
 from service.queries import block_average
-from tests.service.inproc import make_inproc
+from tests.service.inproc import add_result, make_inproc
 
 FID = "20300110T020000Z"
 T0 = 1_577_000_000.0  # GPS seconds, a whole second
@@ -39,22 +37,8 @@ def navigation_table() -> pd.DataFrame:
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
     api = make_inproc(tmp_path_factory.mktemp("queries"))
-    key = f"results/{PROCESSING_VERSION}/cfg/2030-01-10/{FID}/job-a1"
-    folder = api.settings.data_dir / "store" / key
-    meta = {"processing_version": PROCESSING_VERSION, "config_hash": "c" * 64,
-            "dump_hash": "d" * 64}
-    write_product(with_time_columns(wind_table()), folder / "wind.parquet", meta)
-    write_product(with_time_columns(navigation_table()), folder / "navigation.parquet", meta)
-    with session_scope(api.settings.catalog) as s:
-        s.add(Dump(id="d" * 64, filename="x.BLF", size_bytes=1, storage_key="dumps/x"))
-        s.add(Job(id="job", dump_id="d" * 64, processing_version=PROCESSING_VERSION,
-                  config_hash="c" * 64, job_key="k", state="succeeded"))
-        s.flush()
-        s.add(Result(id=1, flight_id=FID, job_id="job", dump_id="d" * 64,
-                     processing_version=PROCESSING_VERSION, config_hash="c" * 64,
-                     storage_key=key, products=["wind", "navigation"], documents=[]))
-        s.add(Flight(id=FID, dump_id="d" * 64, aircraft="test", utc_start=utcnow(),
-                     utc_end=utcnow(), result_id=1))
+    add_result(api, FID, "2030-01-10", {"wind": wind_table(), "navigation": navigation_table()},
+               {})
     return api
 
 
