@@ -5,7 +5,7 @@
 >>> s.levels[["pressure_hpa", "height_m", "temperature_c"]]  # doctest: +SKIP
 """
 
-from .igra import read_igra2_data, read_igra2_derived
+from .igra import nearest_stations, read_igra2_data, read_igra2_derived, read_igra2_stations
 from .model import (
     LEVEL_COLUMNS,
     LEVEL_UNITS,
@@ -32,8 +32,10 @@ __all__ = [
     "SoundingWarning",
     "detect_format",
     "format_wyoming_textlist",
+    "nearest_stations",
     "read_igra2_data",
     "read_igra2_derived",
+    "read_igra2_stations",
     "read_sounding",
     "read_wyoming_textcsv",
     "read_wyoming_textlist",
