@@ -124,10 +124,11 @@ def test_cf_attributes_and_provenance(flight):
 def test_cf_checker_finds_no_error(flight):
     """The IOOS compliance checker's CF-1.10 suite (offline, its packaged name table v93)."""
     pytest.importorskip("compliance_checker")
+    from compliance_checker.cf.cf_1_10 import CF1_10Check
     from compliance_checker.runner import CheckSuite, ComplianceChecker
 
     _, _, out = flight
-    CheckSuite.load_all_available_checkers()
+    CheckSuite.checkers["cf:1.10"] = CF1_10Check  # only the CF suite (loading all takes 5 s)
     report = out.parent / "cf.json"
     passed, errors = ComplianceChecker.run_checker(str(out), ["cf:1.10"], verbose=0,
                                                    criteria="strict", output_filename=str(report),

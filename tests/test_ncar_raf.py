@@ -64,6 +64,10 @@ def test_reader_columns_units_and_metadata(raf):
     assert (raf["raf_flags"] == 0).all()  # in flight at 7-9 km: nothing flagged
     assert str(raf.index[0]) == "2013-10-01 20:10:00+00:00"
     assert str(raf.index[-1]) == "2013-10-01 20:15:00+00:00"
+    # GPS time: 2013-10-01 20:10:00 UTC is 16 s (the leap seconds then) after it on GPS
+    gps0 = (pd.Timestamp("2013-10-01 20:10:00", tz="UTC")
+            - pd.Timestamp("1980-01-06", tz="UTC")).total_seconds() + 16.0
+    assert raf.gps_time_s.iloc[0] == gps0 and np.all(np.diff(raf.gps_time_s) == 1.0)
     assert "PRELIMINARY" in raf.attrs["global"]["WARNING"]
     assert raf.attrs["columns"]["static_pressure_pa"]["ncar_name"] == "PSXC"
     assert 30000 < raf.static_pressure_pa.min() and raf.static_pressure_pa.max() < 41000
@@ -281,7 +285,7 @@ def test_high_rate_variables_at_their_own_rate():
     for rate, cols in ((5, [f"VAR{k}" for k in range(5)]),
                        (25, [f"VAR{k}" for k in range(5, 10)])):
         t = rates[rate]
-        assert list(t.columns) == cols and len(t) == 60 * rate
+        assert list(t.columns) == ["gps_time_s", *cols] and len(t) == 60 * rate
         seconds = (t.index - pd.Timestamp("2001-09-20 16:00:00", tz="UTC")).total_seconds()
         # each sample holds its own time (+500 s for VAR5): the offsets k/rate are nimbus's
         # (exact to float32 storage, 1e-4 s at 960)
@@ -290,7 +294,8 @@ def test_high_rate_variables_at_their_own_rate():
         assert np.allclose(np.diff(seconds), 1.0 / rate)
     # the 1 Hz table keeps them apart and says so; on request it carries their 1 s means
     apart = read_ncar_raf(path, keep_unmapped=True)
-    assert apart.shape[1] == 1 and "raf_flags" in apart  # no 1 Hz variable in this file
+    # no 1 Hz variable in this file: only the time and the flags
+    assert list(apart.columns) == ["gps_time_s", "raf_flags"]
     assert apart.attrs["high_rate"] == {**{f"VAR{k}": 5 for k in range(5)},
                                         **{f"VAR{k}": 25 for k in range(5, 10)}}
     means = read_ncar_raf(path, keep_unmapped=True, high_rate="mean")

@@ -7,7 +7,9 @@ reference given in the units attribute), one variable per measurement with ``uni
 
 :func:`read_ncar_raf` returns a DataFrame with SI column names (``_pa``, ``_k``, ``_ms``,
 ``_deg``); the NCAR name, units and long name of each column are kept in
-``df.attrs["columns"]`` and the global attributes in ``df.attrs["global"]``.
+``df.attrs["columns"]`` and the global attributes in ``df.attrs["global"]``. nimbus's
+``Time`` is UTC; ``gps_time_s`` beside it is the same instant on the GPS scale (the chain's
+time), converted with the leap seconds of the date.
 Units are checked: a variable whose units differ from those expected raises ValueError
 rather than being converted wrongly.
 
@@ -37,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.io import netcdf_file
+
+from processing.timescale import unix_to_gps
 
 KELVIN = 273.15
 NCAR_FILL_VALUE = -32767.0
@@ -191,6 +195,12 @@ def _column(name, var) -> tuple[str, np.ndarray, dict]:
     return column, values, {"ncar_name": name, "ncar_units": units, "long_name": long_name}
 
 
+def gps_seconds_of(index: pd.DatetimeIndex) -> np.ndarray:
+    """GPS seconds of nimbus's UTC times (leap seconds of the date, processing.timescale)."""
+    unix = (index.tz_convert("UTC").tz_localize(None).as_unit("ns").asi8 / 1e9)
+    return unix_to_gps(unix)
+
+
 def read_ncar_raf_rates(path: str | Path, keep_unmapped: bool = True
                         ) -> dict[int, pd.DataFrame]:
     """Every sample rate of a nimbus file on its own UTC time axis: ``{rate_hz: table}``.
@@ -218,6 +228,7 @@ def read_ncar_raf_rates(path: str | Path, keep_unmapped: bool = True
         stamps = (start_ns[:, None] + offsets_ns[None, :]).reshape(-1)
         index = pd.DatetimeIndex(stamps.astype("datetime64[ns]"), name="time").tz_localize("UTC")
         df = pd.DataFrame(cols, index=index)
+        df.insert(0, "gps_time_s", gps_seconds_of(index))
         df.attrs["columns"] = meta[rate]
         df.attrs["global"] = glob
         df.attrs["rate_hz"] = rate
@@ -266,6 +277,7 @@ def read_ncar_raf(path: str | Path, keep_unmapped: bool = False, high_rate: str 
             meta[column] = info
         glob = {k: _text(v) for k, v in nc._attributes.items()}
     df = pd.DataFrame(columns, index=index)
+    df.insert(0, "gps_time_s", gps_seconds_of(index))
     df.attrs.update({"columns": meta, "global": glob, "high_rate": apart, "skipped": skipped})
     if flag_ground:
         df = flag_ground_placeholders(df, mask_placeholders)

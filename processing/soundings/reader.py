@@ -157,7 +157,8 @@ def describe(text: str, data: bytes | None = None) -> str:
         return f"binary data (first bytes {data[:8].hex(' ')}), not a text sounding"
     if igra.looks_like_igra2_stations(text):
         n = sum(1 for ln in text_lines(text) if ln.strip())
-        return (f"an IGRA v2 station list ({n} stations), not a sounding: read it with "
+        return (f"an IGRA v2 station list ({n} station{'s' if n != 1 else ''}), not a "
+                "sounding: read it with "
                 "read_igra2_stations")
     lower = text.lstrip()[:2000].lower()
     if lower.startswith(("<html", "<!doctype", "<?xml")) or "<body" in lower:
