@@ -26,6 +26,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# GPS-UTC conversions live in processing.timescale (leap-second table); these names stay
+# importable from here for the code that uses them.
+from processing.timescale import GPS_EPOCH_UNIX_S, gps_seconds_to_utc  # noqa: F401
+from processing.timescale import unix_to_gps as utc_unix_to_gps_seconds  # noqa: F401
+
 # WGS-84 (NIMA TR8350.2)
 WGS84_A_M = 6378137.0
 WGS84_F = 1.0 / 298.257223563

@@ -135,3 +135,14 @@ def test_table_matches_the_iers_file():
     expires = dt.datetime.strptime(expiry, "%d %B %Y").date()
     # a newer IERS file extends the validity; an older table than the file's is stale
     assert expires >= ts.LEAP_TABLE_VALID_UNTIL
+
+
+def test_frames_names_use_the_table():
+    """processing.frames keeps its GPS names, now converting with the table."""
+    from processing import frames
+
+    when = dt.datetime(2010, 1, 1, tzinfo=UTC)
+    assert frames.utc_unix_to_gps_seconds(when.timestamp()) == _gps_of(
+        when.replace(tzinfo=None), 15)
+    assert frames.gps_seconds_to_utc(_gps_of(when.replace(tzinfo=None), 15)) == np.datetime64(
+        "2010-01-01T00:00:00", "ns")
