@@ -277,3 +277,20 @@ def test_simulated_sonde_descent_end_to_end():
     climb = doc["profiles"][0]
     assert climb["before"]["mean_bias_c"] > 0.2  # climbing into colder air: warm bias
     assert abs(climb["after"]["mean_bias_c"]) < 0.05
+
+
+def test_match_sounding_reasons():
+    """Each way a sounding can miss, with its figure (BOI 2010-12-09 12Z, 43.57 N)."""
+    from processing.radiosonde import match_sounding
+
+    s = read_sounding(_data(BOI_LIST))[0]
+    t = gps_seconds(s.launch_time)
+    ok = match_sounding(s, t + 1800.0, s.lat_deg, s.lon_deg, 100.0, 3.0)
+    assert ok.matched and ok.hours_apart == 0.5 and ok.distance_km == 0.0
+    late = match_sounding(s, t - 4 * 3600.0, s.lat_deg, s.lon_deg, 100.0, 3.0)
+    assert late.reason == "too long after: launched 4.00 h after (limit 3 h)"
+    nowhere = s.replace(lat_deg=None)
+    assert match_sounding(nowhere, t, 43.0, -116.0, 100.0, 3.0, require_position=True
+                          ).reason == "no position: the sounding has none"
+    assert match_sounding(s, t, None, None, 100.0, 3.0).note.startswith(
+        "no position (the aircraft has none)")
