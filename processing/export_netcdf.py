@@ -345,7 +345,9 @@ def read_netcdf_products(path: str | Path) -> dict[str, pd.DataFrame]:
             prefix = f"{product}_"
             for name, var in ds.data_vars.items():
                 if var.dims == (dim,) and str(name).startswith(prefix):
-                    table[str(name)[len(prefix):]] = var.values
+                    column = str(name)[len(prefix):]
+                    boolean = var.attrs.get("flag_meanings") == f"not_{column} {column}"
+                    table[column] = var.values.astype(bool) if boolean else var.values
             for short, column in (("alt", "alt_m"), ("lat", "lat_deg"), ("lon", "lon_deg")):
                 if f"{short}_{product}" in ds.coords and (short == "alt"
                                                           or product == "navigation"):

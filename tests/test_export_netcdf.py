@@ -1,8 +1,9 @@
 """CF netCDF export: round trip of every variable, every QC meaning, CF-1.10 checked.
 
 The flight folder is written here the way ``flightmet process`` writes one (Parquet
-products with provenance metadata, report.json), with 20 Hz wind and temperature and 40 Hz
-navigation over 30 s, and every QC bit of both products set on some sample. Values compare
+products with provenance metadata, report.json), with 20 Hz wind and temperature, 40 Hz
+navigation and 1 Hz attitude fixes (booleans, counts, text) over 30 s, and every QC bit of
+both products set on some sample. Values compare
 exactly (float64 and uint32 are stored as such); times to 1 us (datetime64 via float64
 seconds since 1970 resolves 0.24 us at 1.8e9 s).
 """
@@ -55,7 +56,12 @@ def _tables(rng) -> dict[str, pd.DataFrame]:
                          "pressure_hpa": rng.normal(950, 1, 600),
                          "rh_pct": rng.uniform(40, 90, 600),
                          "alt_m": 500.0 + np.arange(600) * 0.2, "qc_flags": temp_flags})
-    return {"navigation": nav, "wind": wind, "temperature": temp}
+    t1 = T0 + np.arange(30.0)  # filter 2's attitude fixes: booleans, counts and text too
+    fix = pd.DataFrame({"gps_time_s": t1, "roll_rad": rng.normal(0, 0.05, 30),
+                        "heading_rad": rng.uniform(0, 6, 30), "valid": np.arange(30) % 3 > 0,
+                        "n_sats": np.arange(30) % 9, "ambiguity_state": np.where(
+                            np.arange(30) < 10, "float", "fixed")})
+    return {"navigation": nav, "wind": wind, "temperature": temp, "attitude_fix": fix}
 
 
 @pytest.fixture(scope="module")
