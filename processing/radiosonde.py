@@ -187,18 +187,15 @@ def match_sounding(sounding: Sounding, when_gps_s: float, lat_deg: float | None,
 
 
 def _match(profile_mid_s, lat, lon, soundings, max_distance_km, max_time_h):
-    """(sounding index, distance km or None, time offset h) of the best match or None, and
-    per sounding the reason it did not match (or the note of its match)."""
+    """(sounding index, distance km or None, time offset h, note or None) of the best match
+    or None, and per sounding that did not match the reason."""
     best, why = None, {}
     for k, s in enumerate(soundings):
         m = match_sounding(s, profile_mid_s, lat, lon, max_distance_km, max_time_h)
         if not m.matched:
             why[k] = m.reason
-            continue
-        if m.note:
-            why[k] = m.note
-        if best is None or abs(m.hours_apart) < abs(best[2]):
-            best = (k, m.distance_km, m.hours_apart)
+        elif best is None or abs(m.hours_apart) < abs(best[2]):
+            best = (k, m.distance_km, m.hours_apart, m.note)
     return best, why
 
 
@@ -334,7 +331,8 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
     ``navigation`` (``gps_time_s, lat_deg, lon_deg``) gives positions when the temperature
     table has none. ``profiles`` is empty when nothing matched (``notes`` say why);
     ``unmatched`` lists, per profile, every sounding that did not match and why
-    (:func:`match_sounding`), and the soundings matched on time alone.
+    (:func:`match_sounding`); a profile's ``match_note`` says when its match is on time
+    alone (no position).
     """
     tab = temperature_product.sort_values("gps_time_s").reset_index(drop=True)
     lat, lon = _position(tab, navigation)
@@ -369,9 +367,8 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
         plat = float(np.nanmean(part["lat_deg"])) if lat is not None and len(part) else None
         plon = float(np.nanmean(part["lon_deg"])) if lat is not None and len(part) else None
         match, why = _match(mid, plat, plon, soundings, max_distance_km, max_time_h)
-        for k, reason in why.items():
-            if match is None or k != match[0] or reason.startswith("no position"):
-                result["unmatched"].append({"profile": n, "sounding": k, "reason": reason})
+        result["unmatched"].extend({"profile": n, "sounding": k, "reason": reason}
+                                   for k, reason in why.items())
         if match is None or len(part) < 10:
             reasons = "; ".join(f"sounding {k} ({soundings[k].source_name}): {r}"
                                 for k, r in why.items()) or "no sounding given"
@@ -379,7 +376,7 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
                                    + (f"only {len(part)} good sample(s)" if match is not None
                                       else f"no sounding matched ({reasons})"))
             continue
-        k, dist, dt_h = match
+        k, dist, dt_h, match_note = match
         t_sonde = sonde_temperature(part, soundings[k], coordinate, geoid_undulation_m)
         if not np.isfinite(t_sonde).any():
             result["notes"].append(f"profile {n}: outside the range of sounding {k}")
@@ -390,7 +387,7 @@ def compare_flight(temperature_product: pd.DataFrame, soundings: list[Sounding],
                        "after": part[AFTER].to_numpy() - t_sonde}
         result["profiles"].append({
             "id": pid, "kind": prof.kind, "sounding": k,
-            "distance_km": dist, "time_offset_h": dt_h,
+            "distance_km": dist, "time_offset_h": dt_h, "match_note": match_note,
             "start_gps_time_s": prof.start_s, "end_gps_time_s": prof.end_s,
             "start_utc": _utc_iso(prof.start_s), "end_utc": _utc_iso(prof.end_s),
             "alt_top_m": prof.alt_top_m, "alt_bottom_m": prof.alt_bottom_m,

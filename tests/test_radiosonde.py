@@ -202,7 +202,8 @@ def test_no_match_far_away_or_late_and_sounding_without_time():
     nowhere = reference.replace(lat_deg=None, lon_deg=None)
     doc = compare_flight(state.products["temperature"], [nowhere], max_time_h=6.0,
                          navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
-    assert doc["profiles"] and doc["unmatched"][0]["reason"].startswith(
+    assert doc["profiles"] and doc["unmatched"] == []
+    assert doc["profiles"][0]["match_note"] == (
         "no position (the sounding has none): matched on time alone")
     doc = compare_flight(state.products["temperature"], [far], max_time_h=6.0,
                          max_distance_km=300.0,
