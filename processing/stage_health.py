@@ -31,6 +31,9 @@ class StageHealth:
     status: str = "ok"
     reasons: list[str] = field(default_factory=list)
     checks: dict = field(default_factory=dict)
+    #: what a user should know that does not make the result worse (a declaration that
+    #: the data contradict and the stage overrode, say)
+    warnings: list[str] = field(default_factory=list)
 
     def degrade(self, reason: str) -> None:
         """Mark the stage degraded (unless already failed) and keep the reason."""
@@ -43,8 +46,13 @@ class StageHealth:
         self.status = "failed"
         self.reasons.append(reason)
 
+    def warn(self, message: str) -> None:
+        """Keep a warning; the status stays."""
+        self.warnings.append(message)
+
     def as_dict(self) -> dict:
-        return {"status": self.status, "reasons": list(self.reasons), "checks": self.checks}
+        return {"status": self.status, "reasons": list(self.reasons), "checks": self.checks,
+                "warnings": list(self.warnings)}
 
 
 def record(report: dict, stage: str, health: StageHealth) -> None:
@@ -66,11 +74,13 @@ def worst(stages: dict) -> str:
 
 
 def warnings(stages: dict) -> list[str]:
-    """One line per stage that is not ok: ``stage: status (reason; reason)``."""
+    """One line per stage that is not ok, ``stage: status (reason; reason)``, and one per
+    warning of any stage, ``stage: warning``."""
     out = []
     for name, s in stages.items():
         if s["status"] in ("degraded", "failed"):
             out.append(f"{name}: {s['status']} ({'; '.join(s['reasons']) or 'no reason'})")
+        out.extend(f"{name}: {w}" for w in s.get("warnings", []))
     return out
 
 

@@ -162,7 +162,9 @@ def test_filter_matches_filterpy(recorded):
     assert np.max(np.abs(xs - cs - e["x"][idx]) / sig) < 1e-6
     assert np.max(np.abs(ps - e["p"][idx]) / (sig[:, :, None] * sig[:, None, :])) < 1e-8
     # the innovations really were used: a filter that learnt nothing would pass trivially
-    assert np.mean((e["flag"][idx] & filter1.FLAG_VEL_USED) != 0) > 0.95
+    # (a few epochs are gated out: the antennas' bending is in these velocities, as pass 1
+    # sees them)
+    assert np.mean((e["flag"][idx] & filter1.FLAG_VEL_USED) != 0) > 0.9
 
 
 def test_smoother_matches_filterpy_rts(recorded):
@@ -301,12 +303,14 @@ def test_innovations_consistent(cal_run):
     rows carry the paper's 0.25 m/s wing-flex allowance, more than the simulator's stiffer
     wing moves the antennas, so the vertical is conservative, never overconfident. The NIS
     per degree of freedom is 0.5-1.3 for the same reason (it was 0.8-1.3 with a flex
-    allowance tuned to the simulator's wing), and the gate rejects few epochs (< 5 %)."""
+    allowance tuned to the simulator's wing), and the gate rejects few epochs (< 10 %: this
+    is filter 1 alone, pass 1, whose GPS velocities still hold the antennas' bending; the
+    navigation stage removes it before pass 2)."""
     fwd = cal_run[0]
     inn = fwd.innovations[fwd.innovations["used"]]
     ratio = np.mean(inn["nis"] / inn["nis_dof"])
     assert 0.5 < ratio < 1.3
-    assert fwd.report["epochs_rejected_gate"] < 0.05 * fwd.report["epochs"]
+    assert fwd.report["epochs_rejected_gate"] < 0.10 * fwd.report["epochs"]
     for ax, lo in (("n", 0.7), ("e", 0.7), ("d", 0.3)):
         z = inn[f"innovation_{ax}_ms"] / inn[f"predicted_std_{ax}_ms"]
         assert lo < np.std(z) < 1.3

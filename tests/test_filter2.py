@@ -101,9 +101,14 @@ def _rms(x):
 
 @pytest.fixture(scope="module")
 def short():
-    """The short scenario with realistic sensors; slips off so each test injects its own."""
+    """The short scenario with realistic sensors; slips off so each test injects its own.
+
+    Rigid wing: filter 2's baseline is the declared one, and a bending wing moves both tips
+    inboard by d sin(dihedral) (7 cm shorter with the parked droop), which its model leaves
+    out; the chain's tests run with the bending on."""
     truth = make_truth("short", 3)
-    streams = simulate_sensors(truth, SensorConfig.from_effects({"cycle_slips": 0.0}, 3))
+    streams = simulate_sensors(truth, SensorConfig.from_effects({"cycle_slips": 0.0,
+                                                                 "wing_flex": 0.0}, 3))
     p1, p2 = _phase_tables(streams)
     return truth, streams, p1, p2, _prior(truth, 3)
 
@@ -386,7 +391,7 @@ def both_signs(short):
     """The short flight's phase written with either sign (same draws), slips at their default
     rate, and a prior with 0.15/0.3 deg smooth errors."""
     truth = short[0]
-    cfg = SensorConfig.from_effects({}, 4)
+    cfg = SensorConfig.from_effects({"wing_flex": 0.0}, 4)  # rigid wing, as ``short``
     tables = {sign: _phase_tables(simulate_sensors(truth, dataclasses.replace(
         cfg, phase_sign=sign))) for sign in (cp.PHASE_SIGN_RINEX, cp.PHASE_SIGN_DOPPLER)}
     return truth, tables, _prior(truth, 4)
@@ -435,7 +440,8 @@ def test_declared_sign_contradicted_by_the_data_warns(both_signs):
     rep = res.report["phase_sign"]
     assert rep["declared"] == -1 and rep["used"] == 1
     assert "contradicted by the data" in rep["warning"]
-    assert res.health.status == "degraded" and rep["warning"] in res.health.reasons
+    # A warning that reaches the job, not a degradation: the data's sign gives sound fixes.
+    assert res.health.status == "ok" and rep["warning"] in res.health.warnings
     assert res.report["valid_fraction"] > 0.8  # the data's sign was used
 
 

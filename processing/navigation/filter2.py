@@ -848,8 +848,9 @@ def windowed_dd_nis(nis: np.ndarray, n_dd: np.ndarray, window: int, p_band: floa
 
 def assess_health(report: dict, arrays: cp.EpochArrays, out, opt: Filter2Options
                   ) -> StageHealth:
-    """Filter 2's verdict: ``degraded`` when the data contradict the declared phase sign,
-    fixes are too few (with why) or the fixed DDs' NIS leaves its chi-square band."""
+    """Filter 2's verdict: ``degraded`` when fixes are too few (with why) or the fixed DDs'
+    NIS leaves its chi-square band; a declared phase sign the data contradict is a
+    warning (the data's sign is used)."""
     health = StageHealth()
     n, frac = report["epochs"], report["valid_fraction"]
     common = np.isfinite(arrays.sd).sum(axis=1) if n else np.zeros(0, dtype=int)
@@ -869,7 +870,8 @@ def assess_health(report: dict, arrays: cp.EpochArrays, out, opt: Filter2Options
                                opt.nis_window_epochs, opt.nis_band_p, opt.nis_tolerance),
     })
     if report["phase_sign"]["warning"]:
-        health.degrade(report["phase_sign"]["warning"])
+        # The data's sign is used, so the fixes are sound: a warning, not a degradation.
+        health.warn(report["phase_sign"]["warning"])
     why = _why_few_fixes(report, health.checks, opt) if frac < opt.min_fix_fraction else []
     health.checks["fix_fraction"]["why_few"] = why
     if why:

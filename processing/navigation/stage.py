@@ -96,6 +96,13 @@ def run_navigation(state, options: Filter1Options | None = None,
             stage_health.record(state.report, "filter2", f2.health)
             fixes = f2.attitude_fix
             state.products["attitude_fix"] = fixes
+            if f2.health.status != "ok":
+                # Fixes of a filter that fails its own checks are not trusted: pass 2 runs
+                # on filter 1 alone (the attitude_fix product stays, for inspection).
+                notes["filter2_fallback"] = ("filter 1 without attitude fixes: filter 2 "
+                                             + f2.health.status + " ("
+                                             + "; ".join(f2.health.reasons) + ")")
+                fixes = None
             if getattr(f2, "innovations", None) is not None:
                 state.residuals["filter2_innovations"] = f2.innovations
             notes["filter2"] = "ran on pass 1's attitude"
@@ -110,11 +117,13 @@ def run_navigation(state, options: Filter1Options | None = None,
         notes["filter2"] = "not requested"
     if final is None:
         final = run_filter1(inputs, cfg, fixes, opts)
+    if "filter2_fallback" in notes:
+        final.report["filter2_fallback"] = notes["filter2_fallback"]
     smoothed = smooth(final)
     return final, smoothed, notes
 
 
-def navigation_stage(state) -> None:
+def navigation_stage(state, name: str = "navigation") -> None:
     """Chain stage: ``products['navigation']``, ``residuals['filter1_innovations']``,
     ``report['navigation']`` (module docstring)."""
     forward, smoothed, notes = run_navigation(state)
@@ -127,5 +136,9 @@ def navigation_stage(state) -> None:
     rep["rows"] = int(len(table))
     rep.update(notes)
     state.report["navigation"] = rep
+    health = stage_health.StageHealth()
+    if "filter2_fallback" in notes:
+        health.degrade(notes["filter2_fallback"])
+    stage_health.record(state.report, name, health)
     log.info("navigation done", extra={"flight": state.flight.flight_id,
                                        "epochs": rep.get("epochs")})

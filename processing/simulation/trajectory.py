@@ -101,7 +101,7 @@ class AircraftModel:
     flex_damping_ratio: float = 0.04
     #: tip deflection per g of wing load: a J4100-class wing (9.1 m semi-span) bends a few
     #: tenths of a metre in a 45 deg turn and droops about half a metre when parked
-    flex_gain_m_per_g: float = 0.5
+    flex_gain_m_per_g: float = 0.3
     #: along-path distance keeps advancing on the ground so the turbulence evolves
     path_speed_floor_ms: float = 5.0
 
