@@ -10,6 +10,7 @@ import pytest
 from processing.config import load_aircraft
 from processing.flexure import flex_stage
 from processing.ingest.flights import ingest
+from processing.navigation.stage import navigation_stage
 from processing.pipeline import FlightState
 from processing.simulation.run import simulate
 from processing.turbulence import (
@@ -23,7 +24,7 @@ from processing.turbulence import (
     write_plots,
 )
 from processing.wind_product import wind_stage
-from tests.truthnav import navigation_from_truth, truth_wind_at
+from tests.truthnav import truth_wind_at
 
 FS = 20.0
 TAS = 90.0
@@ -131,17 +132,18 @@ def test_short_or_unsteady_records_have_no_segment():
 
 
 def test_flex_terms_on_a_simulated_turbulent_leg(tmp_path):
-    """On the simulated leg the flex-corrected w spectrum loses the 4 Hz bending peak that
-    the rigid-wing w carries, so the wide-band (0.1-8 Hz) slope moves towards -5/3 (the
-    paper's -1.576 -> -1.614): measured -1.44 without, -1.56 with, -1.56 for the true wind.
-    The w EDR with flex is within 5 % of the true wind's (measured 1 %); without flex the
-    bending motion, which partly cancels the gusts near 3 Hz, lowers it by about 10 %."""
+    """On the simulated leg, with the chain's own navigation (no true navigation states),
+    the flex-corrected w spectrum loses the 4 Hz bending peak that the rigid-wing w carries,
+    so the wide-band (0.1-8 Hz) slope moves towards -5/3 (the paper's -1.576 -> -1.614) by
+    more than 0.05. The w EDR with flex is within 5 % of the true wind's and nearer to it
+    than without flex, where the bending motion, which partly cancels the gusts near 3 Hz,
+    lowers it."""
     s = simulate("turbulence_leg", 7, tmp_path, {})
     fid = s["flights"][0]["flight_id"]
     truth = pd.read_parquet(tmp_path / "truth" / fid / "trajectory.parquet")
     state = FlightState(ingest(tmp_path / "drive").flights[0],
                         load_aircraft(tmp_path / "aircraft.toml"))
-    state.products["navigation"] = navigation_from_truth(truth)
+    navigation_stage(state)
     flex_stage(state)
     wind_stage(state)
     turbulence_stage(state)
