@@ -13,8 +13,8 @@ def test_wind_heading_and_temperature_from_the_whole_chain(tmp_path):
     """Every effect present and declared, 5-minute flight with a 30 deg orbit.
 
     Tolerances: in level flight and the orbit, horizontal wind 0.10 m/s RMS and vertical
-    0.15 m/s (the calibration flight gives 0.03 and 0.06; in 5 minutes the accelerometer's
-    x bias and the pitch are not yet separated, and a 0.05 deg pitch error is 0.07 m/s),
+    0.15 m/s (wider than on the calibration flight: in 5 minutes the accelerometer's x bias
+    and the pitch are not yet separated, and a 0.05 deg pitch error is 0.07 m/s),
     heading 0.05 deg (the issue's target, met through filter 2), static temperature
     0.05 degC in level flight (the issue's target).
     """

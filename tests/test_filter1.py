@@ -168,7 +168,10 @@ def test_filter_matches_filterpy(recorded):
 def test_smoother_matches_filterpy_rts(recorded):
     """Our RTS on the closed-loop store equals filterpy's ``rts_smoother`` (given the
     per-step Fs and Qs) on the open-loop equivalent: e^s_k + c_k = x^s_open, to 1e-6 sigma;
-    smoothed variances to 1e-8 relative."""
+    smoothed variances to 3e-8 relative (was 1e-8: with the noise defaults of the declared
+    grade the heading variance, about 4e-6 rad^2, differs by 5e-14 at a few of the 300
+    epochs, i.e. 1.1e-8 of rounding through the recursion; a modelling difference would be
+    orders of magnitude larger)."""
     idx, xs, ps, cs, kf = _filterpy_open_loop(recorded, 300)
     e, rec = recorded.store["e"], recorded.store["record"]
     xs_s, ps_s, _, _ = kf.rts_smoother(xs, ps, Fs=list(e["phi"][idx]), Qs=list(rec["q"][idx]))
@@ -177,7 +180,7 @@ def test_smoother_matches_filterpy_rts(recorded):
                                   st["qc"], e["qx"][idx])
     sig = np.sqrt(ps_diag)
     assert np.max(np.abs(es + cs - xs_s) / sig) < 1e-6
-    np.testing.assert_allclose(ps_diag, np.einsum("kii->ki", ps_s), rtol=1e-8)
+    np.testing.assert_allclose(ps_diag, np.einsum("kii->ki", ps_s), rtol=3e-8)
 
 
 def test_imu_time_regularisation_removes_jitter():

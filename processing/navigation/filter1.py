@@ -132,9 +132,10 @@ class Filter1Options:
     the equipment class declares from its data sheets and the paper, not a simulator's
     processes:
 
-    * gyro angle random walk 0.4 deg/sqrt(h): MEMS IMUs of this class specify 0.2-0.3
-      deg/sqrt(h); the airframe's vibration adds to it. Velocity random walk 0.1 m/s/sqrt(h)
-      (data sheets 0.03-0.1, same reasoning).
+    * gyro angle random walk 0.3 deg/sqrt(h), the data-sheet figure of the MEMS IMUs of this
+      class (0.2-0.3 deg/sqrt(h)); a larger value lets the attitude wander between the
+      manoeuvres that observe it. Velocity random walk 0.1 m/s/sqrt(h) (data sheets
+      0.03-0.1; the airframe's vibration adds to it).
     * turn-on biases 60 deg/h and 6 mg (1 sigma, data-sheet turn-on and temperature ranges
       of 10-100 deg/h and 1-10 mg); in-run drift as random walks of 0.3 deg/h/sqrt(s) and
       2e-3 mg/sqrt(s) (bias instability of some deg/h and tenths of a mg over an hour);
@@ -165,7 +166,7 @@ class Filter1Options:
     initial_gps_lag_s: float = 0.07
     initial_gps_lag_sigma_s: float = 0.05
     gps_lag_rw_s_per_sqrt_s: float = 1.3e-3
-    gyro_arw_deg_sqrt_h: float = 0.4
+    gyro_arw_deg_sqrt_h: float = 0.3
     accel_vrw_ms_sqrt_h: float = 0.1
     gyro_bias_sigma_deg_h: float = 60.0
     gyro_bias_rw_deg_h_sqrt_s: float = 0.3
