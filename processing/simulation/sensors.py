@@ -24,6 +24,11 @@ Models (equation numbers from Foster & Chan 2012; frames per ``processing.frames
   probe accelerometers at 40 Hz per Eqs. 46-52.  ADP samples lag their stamps by
   ``adp_time_offset``.
 * CPM_* frames and the TXT table: ``cpm_emulation``.
+
+With a model-mismatch configuration (``SensorConfig.mismatch``, ``mismatch.py``) the GPS
+velocity and probe pressure noise are partly Gauss-Markov, the lag has steps, and the boards
+report the nominal accuracy rather than the drawn one; each from its own random stream, so
+the nominal draws are unchanged.
 """
 
 from __future__ import annotations
@@ -464,7 +469,7 @@ def _epoch_geometry(k: _Kinematics, cfg: SensorConfig) -> _EpochGeometry:
     )
 
 
-def _board_navigation(k, cfg, geo: _EpochGeometry, r_b, n_b, pos_err, rng, board=1) -> dict:
+def _board_navigation(k, cfg, geo: _EpochGeometry, r_b, n_b, pos_err, rng, board: int) -> dict:
     """Reported (lagged, noisy) velocity and position of one antenna, with their truth."""
     n_ep = geo.te.size
     v_spline = k.spline(k.point_velocity_ned(r_b, n_b))
