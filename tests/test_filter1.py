@@ -259,13 +259,15 @@ def test_sensor_biases_vs_simulator(cal, cal_run):
 def test_gps_lag_estimate(cal, cal_run):
     """The lag state leaves its prior and finds the truth (Eq. 28).
 
-    The true lag averages 110 ms, 40 ms (0.8 prior sigma) from the 70 ms prior, and wanders
-    by the mismatch draw's process. Mean estimate after the first 60 s within 5 ms of the
-    true mean: in the orbits the 7-10 m/s^2 of centripetal acceleration turns each ms of lag
-    into about 1 cm/s of velocity, seen by two antennas at 2.5-4 cm/s noise every 200 ms,
-    so a few minutes of turns pin the mean to about a millisecond; 5 ms leaves room for the
-    coloured GPS velocity noise. The estimate must have moved: at least 30 ms from the prior
-    (three quarters of the way), and the last estimate within 10 ms of the truth then."""
+    The true lag's mean is set to 110 ms, 40 ms (0.8 prior sigma) from the 70 ms prior, and
+    it wanders by the mismatch draw's process (which moves the flight's average by up to
+    15 ms). Mean estimate after the first 60 s within 5 ms of the true mean: in the orbits
+    the 7-10 m/s^2 of centripetal acceleration turns each ms of lag into about 1 cm/s of
+    velocity, seen by two antennas at 2.5-4 cm/s noise every 200 ms, so a few minutes of
+    turns pin the mean to about a millisecond; 5 ms leaves room for the coloured GPS
+    velocity noise. The estimate must have moved at least 30 ms from the prior (the truth is
+    at least 25 ms beyond that), and the last estimate be within 10 ms of the truth then.
+    A lag state stuck at its prior fails both the 5 ms and the 30 ms conditions."""
     rep = cal_run[0].report["gps_lag_ms"]
     lag = cal.extra["gps_lag"]
     true = lag["lag_s"].mean() * 1e3
