@@ -76,7 +76,10 @@ Measurement noise: the receiver's own speed accuracy ``sacc_ms`` (floored), vert
 rejected (both counted). After ``max_consecutive_rejects`` rejected epochs in a row the next
 one is accepted whatever its size, so a filter that has lost lock re-acquires.
 
-The per-sample loop is compiled by numba (``@njit(cache=True)``).
+The per-sample loop is compiled by numba (``@njit(cache=True)``); its inputs and outputs are
+named records (``KernelParams``, ``KernelImu``, ``KernelEpochs``, ``KernelNavOut``,
+``KernelEpochOut``, ``KernelRecord``: typing.NamedTuple, which numba compiles as tuples
+with named fields), so a field is read by its name, never by a position.
 """
 
 from __future__ import annotations
