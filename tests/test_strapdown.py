@@ -174,7 +174,8 @@ def test_input_validation():
 
 
 def test_four_hours_at_40_hz_under_two_seconds():
-    """576k samples (4 h at 40 Hz) after compilation; measured ~0.3 s on the build machine."""
+    """576k samples (4 h at 40 Hz) after compilation (``benchmarks/navigation.py`` prints
+    the speed of the whole navigation chain)."""
     n = 576_000
     t = np.arange(n) / RATE_HZ
     gyro = np.tile(frames.earth_rate_ned(LAT), (n, 1))
