@@ -130,8 +130,8 @@ def test_table_contract_and_meta(short200):
 def test_strapdown_reproduces_short_flight_at_40_hz(short200):
     """Perfect 40 Hz IMU (25 ms means of the 200 Hz truth) integrated over the whole flight.
 
-    Measured: 5e-5 deg, 3e-4 m/s, 0.01 m, 0.05 m. The residual comes from the trapezoid
-    averaging and the one-interval algorithm (both O(dt^2)). Tolerances 0.002 deg and
+    The residual comes from the trapezoid averaging and the one-interval algorithm (both
+    O(dt^2)), well inside the tolerances. Tolerances 0.002 deg and
     0.005 m/s sit far below what any missing term produces over these 7 min: earth rate
     15 deg/h (1.7 deg), transport rate 100 m/s / R (0.2 deg), Coriolis 2 W v (3 m/s),
     a gravity error of 1e-5 g (0.04 m/s).
@@ -148,7 +148,7 @@ def test_strapdown_reproduces_calibration_orbits_at_100_hz(calibration):
 
     25 min at 100 Hz: attitude < 0.002 deg; velocity < 0.02 m/s, looser than the short
     flight because the inertial vertical channel amplifies any residual with a ~570 s
-    time constant (measured ~3e-3 m/s).
+    time constant.
     """
     df = calibration.table
     df = df[_elapsed(df) <= 1500.0]
@@ -162,9 +162,9 @@ def test_strapdown_reproduces_calibration_orbits_at_100_hz(calibration):
 def test_derivative_columns_match_finite_differences(short200):
     """a = dv/dt, v_d = -dh/dt, w_nb from dC_nb/dt, wdot = dw_nb/dt, flex derivatives.
 
-    Central differences at 200 Hz carry an O(dt^2 x third derivative) error (measured
-    2.3e-3 m/s^2 on a in gusts); the tolerances are about twice that and far below any
-    sign or scale mistake.
+    Central differences at 200 Hz carry an O(dt^2 x third derivative) error, largest on the
+    acceleration in gusts; the tolerances leave about a factor two over it and stay far
+    below any sign or scale mistake.
     """
     df = short200.table
     dt = 1.0 / short200.rate_hz
@@ -177,9 +177,9 @@ def test_derivative_columns_match_finite_differences(short200):
     skew = np.einsum("nji,njk->nik", c[1:-1], dc)  # C^T dC/dt = [w_nb x]
     w_fd = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], -1)
     w_nb = df[WNB_COLS].to_numpy()
-    assert np.abs(w_fd - w_nb[1:-1]).max() < 2e-4  # measured 5e-5 rad/s
-    # The gust-driven attitude wobble has a rough third derivative: measured 9e-3 rad/s^2
-    # against |wdot| up to 0.4 rad/s^2.
+    assert np.abs(w_fd - w_nb[1:-1]).max() < 2e-4
+    # The gust-driven attitude wobble has a rough third derivative: the bound is 5 % of
+    # |wdot|, which reaches 0.4 rad/s^2.
     assert np.abs(_central_diff(w_nb, dt) - df[WDOT_COLS].to_numpy()[1:-1]).max() < 0.02
     d, dd = df["flex_d_m"].to_numpy(), df["flex_ddot_ms"].to_numpy()
     # At the 4 Hz mode the central difference is off by (w dt)^2 / 6 = 2.6e-3 (relative).

@@ -66,8 +66,8 @@ def test_slope_of_a_synthetic_minus_five_thirds_series():
 
     The slope of one record is a statistic: over 0.3-3 Hz a record of T seconds holds about
     2.7 T independent periodogram values, which leaves a 1-sigma scatter of about
-    0.04 for 10 min and 0.019 for 1 h (measured over 100 seeds: mean -1.664, sd 0.019,
-    worst 0.047). One hour makes +-0.05 a test of the estimator rather than of the draw."""
+    0.04 for 10 min and 0.02 for 1 h. One hour makes +-0.05 (2.5 sigma) a test of the
+    estimator rather than of the draw."""
     for seed in range(3):
         x = series_from_psd(lambda f: 0.1 * f ** (-5 / 3), int(3600 * FS), seed)
         fit = slope_fit(*spectrum(x, FS), FIT_BAND_HZ)
@@ -78,8 +78,8 @@ def test_slope_of_a_synthetic_minus_five_thirds_series():
                                                  ("w", 4 / 3 * C_LONGITUDINAL)])
 def test_edr_of_a_synthetic_von_karman_series(component, constant):
     """EDR = eps^(1/3) of a von Karman series (L = 300 m, eps = 0.01 m^2/s^3, EDR 0.215)
-    within 20 %: the 0.3-3 Hz band is 1-2 % off the inertial asymptote for L = 300 m
-    (measured over 50 seeds of 10 min: 0.995 +- 0.013 of the true value)."""
+    within 20 %: the 0.3-3 Hz band is 1-2 % off the inertial asymptote for L = 300 m, and
+    the scatter of 10 min records is about a per cent."""
     eps = 0.01
     x = series_from_psd(von_karman(eps, component), int(600 * FS), 11)
     got = edr(*spectrum(x, FS), TAS, constant)
