@@ -10,6 +10,7 @@ import pytest
 from processing.config import load_aircraft
 from processing.flexure import flex_stage
 from processing.ingest.flights import ingest
+from processing.navigation.stage import navigation_stage
 from processing.pipeline import FlightState
 from processing.simulation.run import simulate
 from processing.turbulence import (
@@ -23,7 +24,7 @@ from processing.turbulence import (
     write_plots,
 )
 from processing.wind_product import wind_stage
-from tests.truthnav import navigation_from_truth, truth_wind_at
+from tests.truthnav import truth_wind_at
 
 FS = 20.0
 TAS = 90.0
@@ -65,8 +66,8 @@ def test_slope_of_a_synthetic_minus_five_thirds_series():
 
     The slope of one record is a statistic: over 0.3-3 Hz a record of T seconds holds about
     2.7 T independent periodogram values, which leaves a 1-sigma scatter of about
-    0.04 for 10 min and 0.019 for 1 h (measured over 100 seeds: mean -1.664, sd 0.019,
-    worst 0.047). One hour makes +-0.05 a test of the estimator rather than of the draw."""
+    0.04 for 10 min and 0.02 for 1 h. One hour makes +-0.05 (2.5 sigma) a test of the
+    estimator rather than of the draw."""
     for seed in range(3):
         x = series_from_psd(lambda f: 0.1 * f ** (-5 / 3), int(3600 * FS), seed)
         fit = slope_fit(*spectrum(x, FS), FIT_BAND_HZ)
@@ -77,8 +78,8 @@ def test_slope_of_a_synthetic_minus_five_thirds_series():
                                                  ("w", 4 / 3 * C_LONGITUDINAL)])
 def test_edr_of_a_synthetic_von_karman_series(component, constant):
     """EDR = eps^(1/3) of a von Karman series (L = 300 m, eps = 0.01 m^2/s^3, EDR 0.215)
-    within 20 %: the 0.3-3 Hz band is 1-2 % off the inertial asymptote for L = 300 m
-    (measured over 50 seeds of 10 min: 0.995 +- 0.013 of the true value)."""
+    within 20 %: the 0.3-3 Hz band is 1-2 % off the inertial asymptote for L = 300 m, and
+    the scatter of 10 min records is about a per cent."""
     eps = 0.01
     x = series_from_psd(von_karman(eps, component), int(600 * FS), 11)
     got = edr(*spectrum(x, FS), TAS, constant)
@@ -131,17 +132,18 @@ def test_short_or_unsteady_records_have_no_segment():
 
 
 def test_flex_terms_on_a_simulated_turbulent_leg(tmp_path):
-    """On the simulated leg the flex-corrected w spectrum loses the 4 Hz bending peak that
-    the rigid-wing w carries, so the wide-band (0.1-8 Hz) slope moves towards -5/3 (the
-    paper's -1.576 -> -1.614): measured -1.44 without, -1.56 with, -1.56 for the true wind.
-    The w EDR with flex is within 5 % of the true wind's (measured 1 %); without flex the
-    bending motion, which partly cancels the gusts near 3 Hz, lowers it by about 10 %."""
+    """On the simulated leg, with the chain's own navigation (no true navigation states),
+    the flex-corrected w spectrum loses the 4 Hz bending peak that the rigid-wing w carries,
+    so the wide-band (0.1-8 Hz) slope moves towards -5/3 (the paper's -1.576 -> -1.614) by
+    more than 0.05. The w EDR with flex is within 5 % of the true wind's and nearer to it
+    than without flex, where the bending motion, which partly cancels the gusts near 3 Hz,
+    lowers it."""
     s = simulate("turbulence_leg", 7, tmp_path, {})
     fid = s["flights"][0]["flight_id"]
     truth = pd.read_parquet(tmp_path / "truth" / fid / "trajectory.parquet")
     state = FlightState(ingest(tmp_path / "drive").flights[0],
                         load_aircraft(tmp_path / "aircraft.toml"))
-    state.products["navigation"] = navigation_from_truth(truth)
+    navigation_stage(state)
     flex_stage(state)
     wind_stage(state)
     turbulence_stage(state)
