@@ -479,6 +479,16 @@ class FlexResult:
     report: dict
 
 
+def stuck_windows(z: np.ndarray, window: int = 400, floor_ms2: float = 0.0098) -> dict:
+    """Per axis, the fraction of 10 s windows whose samples vary by less than 1 mg (std):
+    an airborne accelerometer always sees the airframe's vibration and the gusts."""
+    n = z.shape[0] // window
+    if n == 0:
+        return {ax: 0.0 for ax in "xyz"}
+    sd = z[: n * window].reshape(n, window, 3).std(axis=1)
+    return {ax: float(np.mean(sd[:, i] < floor_ms2)) for i, ax in enumerate("xyz")}
+
+
 def process_noise(inp: FlexInputs, opts: FlexOptions) -> tuple[float, float, str]:
     """(mode_hz, sigma_a_ms2, source) of the d'' noise: configured, or sized from the data.
 
@@ -604,6 +614,7 @@ def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,
         "apparent_bias_1g_ms2": [float(v) for v in apparent_bias_1g(xs, inp)],
         "cross_axis_rad": {n: float(v) for n, v in zip(CROSS_AXIS_NAMES, last[8:14],
                                                        strict=True)},
+        "stuck_window_fraction": stuck_windows(inp.z[inp.ok]),
         "k_load_m_per_g": float(last[14]),
         "k_load_std_m_per_g": float(sd[-1, 14]),
         "airborne_samples": int(inp.ok.sum()),
@@ -639,6 +650,11 @@ def flex_health(res: FlexResult, inp_semi_span_m: float) -> StageHealth:
                       if ax != "d" else
                       f"tip displacement pulled away from the load-factor model "
                       f"(median windowed NIS {chk['median_mean']:.1f})")
+    for ax, frac in res.report["stuck_window_fraction"].items():
+        h.checks[f"stuck_{ax}"] = {"fraction_of_windows": frac, "limit": 0.5}
+        if frac > 0.5:
+            h.degrade(f"probe accelerometer {ax} does not vary (under 1 mg in {100 * frac:.0f} "
+                      "% of 10 s windows in the air): stuck")
     air = table["airborne"].to_numpy()
     d = np.abs(table["d_m"].to_numpy()[air])
     dd = np.abs(table["ddot_ms"].to_numpy()[air])

@@ -23,6 +23,7 @@ not above the geoid), ``state.residuals['filter1_innovations']`` (forward-pass i
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 
@@ -70,6 +71,20 @@ def _antenna_flex(state, inputs, pass1, opts: Filter1Options):
     return remove_antenna_flex(state, inputs, pass1)
 
 
+def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
+    """Pass 2's vertical flex allowance: what the removal leaves, not the whole bending.
+
+    The flexure filter's tip velocity is good to about a tenth of its RMS, so a fifth of the
+    vertical velocity removed (at least the 2 cm/s floor) stands for what remains.
+    """
+    if not rep.get("applied"):
+        return opts
+    left = max(0.2 * max(rep["vertical_velocity_removed_rms_ms"]), opts.vel_sigma_floor_ms)
+    rep["pass2_flex_vertical_sigma_ms"] = left
+    return dataclasses.replace(opts, flex_vertical_sigma_ms=min(left,
+                                                                opts.flex_vertical_sigma_ms))
+
+
 def run_navigation(state, options: Filter1Options | None = None,
                    use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
@@ -87,6 +102,7 @@ def run_navigation(state, options: Filter1Options | None = None,
     if fixes is None and use_filter2:
         pass1 = run_filter1(inputs, cfg, None, opts)
         inputs, notes["antenna_flex"] = _antenna_flex(state, inputs, pass1, opts)
+        opts = _after_antenna_flex(opts, notes["antenna_flex"])
         f2, why = _filter2(state, pass1)
         if f2 is None:
             notes["filter2"] = why
