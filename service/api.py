@@ -38,6 +38,7 @@ from service.catalog.db import session_scope
 from service.catalog.models import JOB_STATES, Job, Token
 from service.errors import ErrorResponse, InvalidRequest, ServiceError, error_doc
 from service.settings import Settings, get_settings
+from service.web import mount as mount_pages
 
 log = logging.getLogger("service.api")
 
@@ -206,6 +207,7 @@ def create_app(settings: Settings | None = None, ctx: app_logic.Context | None =
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
     app.include_router(_router(ctx), prefix="/api/v1")
+    mount_pages(app, ctx)  # the web pages (docs/web.md), outside /api/v1
     return app
 
 

@@ -63,6 +63,10 @@ class Settings(BaseSettings):
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 
+    session_secret: str | None = Field(None, description="signs web sessions (default: "
+                                       "<data>/session.key); the same on every API host")
+    session_max_age_s: int = Field(8 * 3600, gt=0, description="web sign-in lifetime")
+
     host: str = "127.0.0.1"
     port: int = 8000
     log_level: str = "INFO"

@@ -1,0 +1,228 @@
+"""What the pages show, read from the catalog and the result folders.
+
+The flight list is one paged query (sorted and filtered in SQL, counted once) plus, for the
+rows of the page only, their latest jobs, sounding matches and summaries of their result
+documents. Result folders never change once the catalog points at them, so a summary is
+read once per result and kept (``SummaryCache``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from sqlalchemy import func, select
+
+from service.catalog.db import session_scope
+from service.catalog.models import Flight, Job, Result, SoundingMatch
+
+log = logging.getLogger(__name__)
+
+HEALTH_ORDER = ("ok", "degraded", "failed")
+HEALTH_WORDS = {"ok": "ok", "success": "ok", "succeeded": "ok", "passed": "ok", "good": "ok",
+                "degraded": "degraded", "warning": "degraded", "warn": "degraded",
+                "partial": "degraded", "skipped": "degraded",
+                "failed": "failed", "fail": "failed", "error": "failed"}
+SORTS = ("date", "aircraft", "duration")
+PAGE_SIZES = (25, 50, 100, 200)
+
+
+# ------------------------------------------------------------------------------ summaries
+
+def _status_word(entry) -> str | None:
+    if isinstance(entry, str):
+        return HEALTH_WORDS.get(entry.lower())
+    if isinstance(entry, dict):
+        for key in ("status", "health", "state", "result"):
+            if isinstance(entry.get(key), str):
+                return HEALTH_WORDS.get(entry[key].lower())
+    return None
+
+
+def stage_health(report: dict | None) -> dict:
+    """Overall ok / degraded / failed and each stage's, from ``report["stages"]``.
+
+    The summary may be a mapping stage -> status (a word or an object with ``status``) or a
+    list of objects with ``name`` and ``status``; anything else, or no summary, is
+    ``unknown`` (results from chains that did not write one).
+    """
+    stages = (report or {}).get("stages")
+    items: list[tuple[str, object]] = []
+    if isinstance(stages, dict):
+        items = list(stages.items())
+    elif isinstance(stages, list):
+        items = [(str(e.get("name") or e.get("stage") or k), e) if isinstance(e, dict)
+                 else (str(k), e) for k, e in enumerate(stages)]
+    if not items:
+        return {"overall": "unknown", "stages": {}}
+    per = {name: _status_word(e) or "unknown" for name, e in items}
+    known = [w for w in per.values() if w in HEALTH_ORDER]
+    overall = max(known, key=HEALTH_ORDER.index) if known else "unknown"
+    if known and len(known) < len(per) and overall == "ok":
+        overall = "degraded"  # a stage that reports nothing readable is not ok
+    return {"overall": overall, "stages": per}
+
+
+def loop_finding(diagnosis: dict | None) -> str:
+    """The closed loop's finding in a word: the effects found, unexplained, clean."""
+    if diagnosis is None:
+        return "not run"
+    found = [it.get("effect") for it in diagnosis.get("iterations") or []
+             if isinstance(it, dict) and it.get("effect")]
+    if found:
+        return "found " + ", ".join(found)
+    if diagnosis.get("unexplained"):
+        return "unexplained"
+    return "clean"
+
+
+@dataclass
+class Summary:
+    health: dict
+    finding: str
+    skipped: dict
+
+
+class SummaryCache:
+    """Summaries of result folders by result id (immutable folders, bounded memory)."""
+
+    def __init__(self, storage, size: int = 20_000):
+        self.storage = storage
+        self.size = size
+        self._d: OrderedDict[int, Summary] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, res: Result) -> Summary:
+        with self._lock:
+            if res.id in self._d:
+                self._d.move_to_end(res.id)
+                return self._d[res.id]
+        summary = self._read(res)
+        with self._lock:
+            self._d[res.id] = summary
+            while len(self._d) > self.size:
+                self._d.popitem(last=False)
+        return summary
+
+    def _doc(self, res: Result, name: str) -> dict | None:
+        key = f"{res.storage_key}/{name}.json"
+        try:
+            doc = json.loads(self.storage.read_bytes(key))
+        except (OSError, ValueError) as exc:
+            log.warning("result document unreadable", extra={"key": key, "error": str(exc)})
+            return None
+        return doc if isinstance(doc, dict) else None
+
+    def _read(self, res: Result) -> Summary:
+        report = self._doc(res, "report")
+        diagnosis = self._doc(res, "diagnosis") if "diagnosis" in res.documents else None
+        return Summary(stage_health(report), loop_finding(diagnosis),
+                       (report or {}).get("skipped") or {})
+
+
+# ------------------------------------------------------------------------------ flights
+
+def _duration_expr(catalog_url: str):
+    if catalog_url.startswith("sqlite"):
+        return func.julianday(Flight.utc_end) - func.julianday(Flight.utc_start)
+    return func.extract("epoch", Flight.utc_end - Flight.utc_start)
+
+
+def _day_start(d: dt.date) -> dt.datetime:
+    return dt.datetime.combine(d, dt.time(), dt.UTC)
+
+
+def flight_page(catalog_url: str, cache: SummaryCache, *, date_from: dt.date | None,
+                date_to: dt.date | None, aircraft: str | None, sort: str, descending: bool,
+                page: int, per_page: int) -> dict:
+    """One page of the flight table and the total count of rows that pass the filters."""
+    where = []
+    if date_from:
+        where.append(Flight.utc_start >= _day_start(date_from))
+    if date_to:
+        where.append(Flight.utc_start < _day_start(date_to + dt.timedelta(days=1)))
+    if aircraft:
+        where.append(Flight.aircraft == aircraft)
+    key = {"date": Flight.utc_start, "aircraft": Flight.aircraft,
+           "duration": _duration_expr(catalog_url)}[sort]
+    order = [key.desc() if descending else key.asc(), Flight.id]
+    with session_scope(catalog_url) as s:
+        total = s.scalar(select(func.count()).select_from(Flight).where(*where))
+        rows = s.execute(select(Flight, Result).outerjoin(Result, Flight.result_id == Result.id)
+                         .where(*where).order_by(*order)
+                         .offset((page - 1) * per_page).limit(per_page)).all()
+        jobs = latest_jobs(s, {fl.dump_id for fl, _ in rows})
+        matches = best_matches(s, [fl.id for fl, _ in rows])
+        aircraft_names = list(s.scalars(select(Flight.aircraft).distinct()
+                                        .order_by(Flight.aircraft).limit(500)))
+    out = [_flight_row(fl, res, jobs.get(fl.dump_id), matches.get(fl.id), cache)
+           for fl, res in rows]
+    return {"rows": out, "total": total, "aircraft": aircraft_names}
+
+
+def _flight_row(fl: Flight, res: Result | None, job: Job | None, m: SoundingMatch | None,
+                cache: SummaryCache) -> dict:
+    summary = cache.get(res) if res is not None else None
+    return {"flight_id": fl.id, "aircraft": fl.aircraft, "utc_start": fl.utc_start,
+            "date": fl.utc_start.date().isoformat(),
+            "duration_s": (fl.utc_end - fl.utc_start).total_seconds(),
+            "products": list(res.products) if res else [],
+            "state": job.state if job else "queued",
+            "health": summary.health["overall"] if summary else "unknown",
+            "finding": summary.finding if summary else "not run",
+            "sounding": m, "has_radiosonde": bool(res and "radiosonde" in res.documents)}
+
+
+def latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
+    """The newest job of each dump."""
+    latest: dict[str, Job] = {}
+    if dump_ids:
+        for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
+                             .order_by(Job.created_at)):
+            latest[job.dump_id] = job
+    return latest
+
+
+def best_matches(s, flight_ids: list[str]) -> dict[str, SoundingMatch]:
+    """The sounding closest in time to each flight."""
+    best: dict[str, SoundingMatch] = {}
+    if flight_ids:
+        for m in s.scalars(select(SoundingMatch).where(SoundingMatch.flight_id.in_(flight_ids))
+                           .order_by(SoundingMatch.hours_apart.desc())):
+            best[m.flight_id] = m
+    return best
+
+
+# ------------------------------------------------------------------------------ jobs
+
+def job_page(catalog_url: str, page: int, per_page: int, state: str | None = None) -> dict:
+    """Newest jobs first, with the total."""
+    where = [Job.state == state] if state else []
+    with session_scope(catalog_url) as s:
+        total = s.scalar(select(func.count()).select_from(Job).where(*where))
+        jobs = list(s.scalars(select(Job).where(*where).order_by(Job.created_at.desc(), Job.id)
+                              .offset((page - 1) * per_page).limit(per_page)))
+    return {"rows": [job_view(j) for j in jobs], "total": total}
+
+
+def jobs_by_id(catalog_url: str, ids: list[str]) -> list[dict]:
+    with session_scope(catalog_url) as s:
+        return [job_view(j) for j in s.scalars(select(Job).where(Job.id.in_(ids)))]
+
+
+def job_view(j: Job) -> dict:
+    """A job as the page shows it: the error and warnings as sentences."""
+    err = j.error if isinstance(j.error, dict) else None
+    message = (err or {}).get("message") or (str(j.error) if j.error else None)
+    return {"job_id": j.id, "dump_id": j.dump_id, "kind": j.kind, "state": j.state,
+            "stage": j.stage, "progress": round(float(j.progress or 0.0), 4),
+            "flights": list(j.flights or []), "attempts": j.attempts,
+            "error": message if j.state == "failed" else None,
+            "warning": message if j.state != "failed" else None,
+            "created_at": j.created_at.strftime("%Y-%m-%d %H:%M:%S UTC"),
+            "finished_at": j.finished_at.strftime("%Y-%m-%d %H:%M:%S UTC")
+            if j.finished_at else None}
