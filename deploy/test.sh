@@ -6,6 +6,11 @@ cd "$(dirname "$0")/.."
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]" 2>&1 \
   | grep -v '^WARNING: Location' || true
 .venv/bin/ruff check .
+# A real browser for tests/web: Debian's Chromium (Playwright drives it; it never downloads one).
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+    chromium-driver >/dev/null
+fi
 # PostgreSQL, Redis and RabbitMQ for the service tests: started here when they are down.
 bash deploy/services.sh
 exec .venv/bin/python -m pytest -q "$@"
