@@ -174,9 +174,13 @@ def publish(ctx, folder: Path, flight_id: str, aircraft: str, utc_start: dt.date
     return res
 
 
-def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N123FM")
-                 ) -> None:
-    """``n`` catalog flights (one dump and job each) pointing at one result folder."""
+def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N123FM"),
+                 own_documents: bool = False) -> None:
+    """``n`` catalog flights (one dump and job each) pointing at one result folder.
+
+    With ``own_documents`` each gets a folder of its own with a small report.json (stage
+    health varying) and diagnosis.json, so a page of the list reads its rows' files.
+    """
     start = dt.datetime(2020, 1, 1, 8, tzinfo=dt.UTC)
     rows_d, rows_j, rows_r, rows_f = [], [], [], []
     for k in range(n):
@@ -184,6 +188,7 @@ def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N
         did = hashlib.sha256(fid.encode()).hexdigest()
         jid = uuid.uuid4().hex
         t0 = start + dt.timedelta(hours=7 * k)
+        key = _own_documents(ctx, fid, k) if own_documents else template.storage_key
         rows_d.append({"id": did, "filename": f"{fid}.zip", "size_bytes": 1, "storage_key": "x",
                        "created_at": t0})
         rows_j.append({"id": jid, "dump_id": did, "kind": "upload", "state": "succeeded",
@@ -192,8 +197,9 @@ def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N
                        "job_key": f"{did}:synthetic", "flights": [fid], "created_at": t0})
         rows_r.append({"id": 10_000_000 + k, "flight_id": fid, "job_id": jid, "dump_id": did,
                        "processing_version": PROCESSING_VERSION, "config_hash": "synthetic",
-                       "storage_key": template.storage_key, "products": template.products,
-                       "documents": template.documents, "state": "current", "created_at": t0})
+                       "storage_key": key, "products": template.products,
+                       "documents": ["report", "diagnosis"] if own_documents
+                       else template.documents, "state": "current", "created_at": t0})
         rows_f.append({"id": fid, "dump_id": did, "aircraft": aircraft[k % len(aircraft)],
                        "utc_start": t0, "utc_end": t0 + dt.timedelta(minutes=30 + k % 200),
                        "lat_deg": 47.0, "lon_deg": 8.0, "result_id": 10_000_000 + k,
@@ -201,3 +207,15 @@ def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N
     with session_scope(ctx.catalog) as s:
         for model, rows in ((Dump, rows_d), (Job, rows_j), (Result, rows_r), (Flight, rows_f)):
             s.execute(insert(model), rows)
+
+
+def _own_documents(ctx, fid: str, k: int) -> str:
+    key = f"results/bench/{fid}"
+    folder = Path(ctx.storage.path(key))
+    folder.mkdir(parents=True, exist_ok=True)
+    status = ("ok", "ok", "degraded", "failed")[k % 4]
+    (folder / "report.json").write_text(json.dumps({
+        "flight_id": fid, "stages": {"navigation": {"status": "ok"}, "wind": {"status": status}}}))
+    found = [{"effect": "gps_lag"}] if k % 3 == 0 else []
+    (folder / "diagnosis.json").write_text(json.dumps({"iterations": found, "unexplained": []}))
+    return key
