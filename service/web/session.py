@@ -10,6 +10,7 @@ CSRF value (a hidden field or the ``X-CSRF-Token`` header); a request authorised
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import os
 import secrets
@@ -77,8 +78,10 @@ class Sessions:
     def __init__(self, settings):
         self.catalog = settings.catalog
         self.max_age_s = settings.session_max_age_s
-        self.signer = URLSafeTimedSerializer(secret_key(settings), salt="flightmet-session")
-        self.login_signer = URLSafeTimedSerializer(secret_key(settings), salt="flightmet-login")
+        key, sha256 = secret_key(settings), {"digest_method": hashlib.sha256}
+        self.signer = URLSafeTimedSerializer(key, salt="flightmet-session", signer_kwargs=sha256)
+        self.login_signer = URLSafeTimedSerializer(key, salt="flightmet-login",
+                                                   signer_kwargs=sha256)
 
     # -------------------------------------------------------------------- sign in / out
 
