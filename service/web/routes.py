@@ -43,6 +43,8 @@ BAD_FLAGS = {"wind": 0b111111, "temperature": QC_BAD}
 SERIES_VARS = {"wind": ("u_ms", "v_ms", "w_ms", "tas_ms", "alt_m"),
                "temperature": ("static_temperature_c", "static_temperature_uncorrected_c",
                                "alt_m")}
+#: Messages the sign-in page shows, by the code in its query (no text is reflected).
+LOGIN_ERRORS = {"token": "That token is unknown or revoked."}
 FIGURE_NAME = re.compile(r"^(plots/)?[A-Za-z0-9_.-]+\.png$")
 
 
@@ -142,7 +144,8 @@ def _auth_routes(r: APIRouter, web: Web) -> None:
     def login_form(request: Request, next: str = "/", error: str | None = None):
         nonce, signed = web.sessions.login_nonce()
         resp = web.render(request, "login.html", user=None, csrf=nonce, next=safe_next(next),
-                          error=error, hours=round(web.sessions.max_age_s / 3600, 1))
+                          error=LOGIN_ERRORS.get(error or ""),
+                          hours=round(web.sessions.max_age_s / 3600, 1))
         resp.set_cookie(LOGIN_COOKIE, signed, max_age=3600, **cookie_args)
         return resp
 
@@ -155,7 +158,7 @@ def _auth_routes(r: APIRouter, web: Web) -> None:
         except ServiceError as exc:
             log.info("sign-in refused", extra={"reason": exc.message})
             return RedirectResponse("/login?" + urlencode(
-                {"next": safe_next(next), "error": "That token is unknown or revoked."}), 303)
+                {"next": safe_next(next), "error": "token"}), 303)
         log.info("signed in", extra={"token_id": user.token_id, "role": user.role})
         resp = RedirectResponse(safe_next(next), 303)
         resp.set_cookie(COOKIE, value, max_age=web.sessions.max_age_s,

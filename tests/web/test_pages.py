@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from sqlalchemy import update
+from sqlalchemy import select, update
 
 from service.catalog.db import session_scope
 from service.catalog.models import Token
@@ -27,6 +27,7 @@ from tests.web.archive import START_GPS_S, gps_to_utc, many_flights, publish, sy
 FLIGHT = "20260501T020144Z"
 HOURS = 0.5
 BULK = 30
+PNG = b"\x89PNG\r\n\x1a\n" + bytes(range(64))  # served as stored, never decoded
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +35,8 @@ def site(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("web")
     ip = make_inproc(tmp / "data", session_max_age_s=3600)
     folder = synthetic_flight(tmp / "folders" / FLIGHT, HOURS, seed=3)
+    (folder / "plots").mkdir()
+    (folder / "plots" / "profile_1.png").write_bytes(PNG)
     res = publish(ip.ctx, folder, FLIGHT, "D-TEST", gps_to_utc(START_GPS_S),
                   gps_to_utc(START_GPS_S + HOURS * 3600))
     many_flights(ip.ctx, BULK, res)
@@ -187,6 +190,42 @@ def test_a_bad_upload_from_the_page_is_a_4xx_in_words(site):
     assert r.status_code == 422 and "no raw CAN log" in r.json()["error"]["message"]
 
 
+def test_the_sign_in_page_reflects_no_text(site):
+    html = fresh(site).get("/login?error=<script>x</script>&next=//evil.example").text
+    assert "<script>x" not in html and "evil.example" not in html
+    assert 'name="next" value="/"' in html
+
+
+def test_a_page_upload_keeps_the_dump_and_queues_its_job(site, tmp_path):
+    from tests.service.conftest import busgen_dump
+
+    dump = busgen_dump(tmp_path / "05030300.BLF", seconds=20.0, seed=7)
+    before = len(site.sent)
+    r = fresh(site).post("/jobs/upload", headers=site.headers("uploader"),
+                         files={"file": (dump.name, dump.read_bytes())})
+    assert r.status_code == 202, r.text
+    out = r.json()
+    assert out["new_job"] and site.sent[before:] == [out["job_id"]]
+    live = fresh(site).get("/jobs/live", headers=site.headers("reader")).json()
+    assert live["rows"][0]["job_id"] == out["job_id"] and live["rows"][0]["state"] == "queued"
+
+
+def test_jobs_show_failures_and_warnings_in_words(site):
+    from service.catalog.models import Job
+
+    with session_scope(site.settings.catalog) as s:
+        dump = s.scalars(select(Job.dump_id)).first()
+        for state, msg in (("failed", "05030300.BLF: no GPS fix in the whole log"),
+                           ("succeeded", "diagnosis failed: the chain diverged")):
+            s.add(Job(id=f"{state[:4]}{'0' * 28}", dump_id=dump, kind="upload", state=state,
+                      processing_version="x", config_hash="x", job_key=f"k-{state}",
+                      error={"status": 422, "code": "bad_input", "message": msg},
+                      created_at=dt.datetime(2030, 1, 1, tzinfo=dt.UTC)))
+    html = fresh(site).get("/jobs", headers=site.headers("reader")).text
+    assert '<span class="error">05030300.BLF: no GPS fix in the whole log</span>' in html
+    assert '<span class="warning">diagnosis failed: the chain diverged</span>' in html
+
+
 # ------------------------------------------------------------------------------ flight table
 
 def bulk_truth():
@@ -300,6 +339,17 @@ def test_the_flight_page_shows_plots_comparison_spectra_and_diagnosis(site):
     assert "Reprocess this flight" not in html  # readers are not offered it
     r = fresh(site).get("/flights/nope", headers=site.headers("reader"))
     assert r.status_code == 404 and "no flight" in r.text and "<html" in r.text
+
+
+def test_the_result_figures_are_served_and_nothing_else(site):
+    c, h = fresh(site), site.headers("reader")
+    assert f'src="/flights/{FLIGHT}/figures/plots/profile_1.png"' in \
+        c.get(f"/flights/{FLIGHT}", headers=h).text
+    r = c.get(f"/flights/{FLIGHT}/figures/plots/profile_1.png", headers=h)
+    assert r.status_code == 200 and r.content == PNG and r.headers["content-type"] == \
+        "image/png"
+    for bad in ("report.json", "plots/../report.json", "..%2Freport.json", "x/y.png"):
+        assert c.get(f"/flights/{FLIGHT}/figures/{bad}", headers=h).status_code == 404, bad
 
 
 def test_a_window_downloads_as_csv_and_parquet_with_exactly_its_rows(site):
