@@ -47,6 +47,7 @@ class Up:
     sample_job: str
     proc: subprocess.Popen
     shots: Path
+    data: Path
 
 
 def _reader(stream, q: queue.Queue) -> None:
@@ -90,7 +91,7 @@ def up(tmp_path_factory):
         job = _wait_line(lines, r"sample flight uploaded: job (\w+)", deadline, seen)[1]
         shots = tmp / "screenshots"
         shots.mkdir()
-        yield Up(f"http://127.0.0.1:{port}", token, job, proc, shots)
+        yield Up(f"http://127.0.0.1:{port}", token, job, proc, shots, tmp / "data")
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -271,3 +272,43 @@ def test_a_user_signs_in_reads_a_flight_uploads_and_signs_out(up, browser, tmp_p
     assert "/login" in page.url
     shot(up, page, "07-signed-out")
     assert errors == []
+
+
+def test_a_flight_with_every_document_reads_in_the_browser(up, browser, tmp_path):
+    """A synthetic flight with radiosonde, turbulence and diagnosis documents and a report
+    figure, put in the running service's catalog; the page fetched with a bearer header."""
+    from service import app_logic
+    from service.settings import Settings
+    from tests.web.archive import (
+        DIAGNOSIS_EXAMPLE,
+        START_GPS_S,
+        gps_to_utc,
+        publish,
+        synthetic_flight,
+    )
+
+    fid = "20260601T100000Z"
+    folder = synthetic_flight(tmp_path / fid, 0.3, seed=4, start_gps_s=START_GPS_S + 86400)
+    shutil.copy(DIAGNOSIS_EXAMPLE.with_name("iteration_1.png"), folder / "iteration_1.png")
+    ctx = app_logic.Context(Settings(data_dir=up.data))
+    publish(ctx, folder, fid, "D-DOCS", gps_to_utc(START_GPS_S + 86400),
+            gps_to_utc(START_GPS_S + 86400 + 0.3 * 3600))
+    context = browser.new_context(viewport={"width": 1280, "height": 900},
+                                  extra_http_headers={"Authorization": f"Bearer {up.token}"})
+    page = context.new_page()
+    errors: list = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{up.url}/flights/{fid}")
+    page.wait_for_selector("#charts[data-loaded]", state="attached", timeout=30_000)
+    assert page.locator("section[aria-labelledby=sonde-h] svg").count() == 4  # 2 profiles
+    assert page.locator("section[aria-labelledby=turb-h] svg text", has_text="-5/3 slope"
+                        ).count() == 1
+    assert "gps_lag" in page.inner_text("#found")
+    img = page.locator("img[src$='iteration_1.png']")
+    img.scroll_into_view_if_needed()
+    page.wait_for_function("[...document.images].every((i) => i.complete)")
+    assert img.evaluate("i => i.naturalWidth") > 100
+    check_accessibility(page)
+    shot(up, page, "08-flight-with-documents", full_page=True)
+    assert errors == []
+    context.close()
