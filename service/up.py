@@ -167,6 +167,7 @@ def run(settings: Settings, sample: bool = True) -> int:
 def _announce(settings: Settings, base: str, sample: bool) -> None:
     token = first_token(settings)
     print(f"flightmet up: API {base}  (OpenAPI {base}/docs, metrics {base}/metrics)")
+    print(f"flightmet up: pages {base}/  (sign in with a token; docs/web.md)")
     print(f"flightmet up: data in {settings.data_dir}")
     if token:
         print(f"flightmet up: admin token (shown once): {token}")

@@ -341,6 +341,22 @@ def test_the_flight_page_shows_plots_comparison_spectra_and_diagnosis(site):
     assert r.status_code == 404 and "no flight" in r.text and "<html" in r.text
 
 
+def test_a_flight_without_a_result_yet_says_so(site):
+    from service.catalog.models import Flight
+
+    with session_scope(site.settings.catalog) as s:
+        dump = s.scalars(select(Flight.dump_id)).first()
+        s.add(Flight(id="20260701T000000Z", dump_id=dump, aircraft="D-WAIT",
+                     utc_start=dt.datetime(2026, 7, 1, tzinfo=dt.UTC),
+                     utc_end=dt.datetime(2026, 7, 1, 1, tzinfo=dt.UTC)))
+    c, h = fresh(site), site.headers("reader")
+    html = c.get("/flights/20260701T000000Z", headers=h).text
+    assert "has no result yet" in html and 'id="charts"' not in html
+    assert c.get("/flights/20260701T000000Z/series/wind", headers=h).status_code == 404
+    row = c.get("/?aircraft=D-WAIT", headers=h).text
+    assert "unknown" in row and "not run" in row
+
+
 def test_the_result_figures_are_served_and_nothing_else(site):
     c, h = fresh(site), site.headers("reader")
     assert f'src="/flights/{FLIGHT}/figures/plots/profile_1.png"' in \
