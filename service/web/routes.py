@@ -43,6 +43,12 @@ BAD_FLAGS = {"wind": 0b111111, "temperature": QC_BAD}
 SERIES_VARS = {"wind": ("u_ms", "v_ms", "w_ms", "tas_ms", "alt_m"),
                "temperature": ("static_temperature_c", "static_temperature_uncorrected_c",
                                "alt_m")}
+#: Pages load scripts, styles and images from this site only and are never framed.
+PAGE_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; "
+                               "frame-ancestors 'none'; form-action 'self'; base-uri 'none'",
+    "X-Content-Type-Options": "nosniff", "Referrer-Policy": "same-origin",
+}
 #: Messages the sign-in page shows, by the code in its query (no text is reflected).
 LOGIN_ERRORS = {"token": "That token is unknown or revoked."}
 FIGURE_NAME = re.compile(r"^(plots/)?[A-Za-z0-9_.-]+\.png$")
@@ -59,7 +65,8 @@ class Web:
         self.summaries = data.SummaryCache(ctx.storage)
 
     def render(self, request: Request, name: str, status: int = 200, **context) -> HTMLResponse:
-        return self.templates.TemplateResponse(request, name, context, status_code=status)
+        return self.templates.TemplateResponse(request, name, context, status_code=status,
+                                               headers=PAGE_HEADERS)
 
     def error_page(self, request: Request, exc: ServiceError, user=None) -> HTMLResponse:
         titles = {403: "Not allowed", 404: "Not found", 422: "Not understood"}
@@ -340,8 +347,14 @@ def _job_routes(r: APIRouter, web: Web, html) -> None:
     @r.get("/jobs", response_class=HTMLResponse)
     @html
     def jobs(request: Request, page: Annotated[int, Query(ge=1, le=10**6)] = 1,
-             per_page: Annotated[int, Query(ge=1, le=200)] = 50, notice: str | None = None):
+             per_page: Annotated[int, Query(ge=1, le=200)] = 50,
+             new_jobs: Annotated[int | None, Query(ge=0)] = None,
+             dumps: Annotated[int | None, Query(ge=0)] = None):
         user = web.sessions.user(request)
+        notice = None
+        if dumps is not None:
+            notice = (f"{new_jobs or 0} new job(s) for {dumps} dump(s)" if dumps else
+                      "nothing to reprocess: every result is current")
         got = data.job_page(web.ctx.catalog, page, per_page)
         return web.render(request, "jobs.html", user=user, section="jobs", rows=got["rows"],
                           total=got["total"], page=page, per_page=per_page,
@@ -382,6 +395,8 @@ def _job_routes(r: APIRouter, web: Web, html) -> None:
         web.sessions.check_csrf(user, csrf)
         ids = flight_ids.split() or None
         out = app_logic.reprocess(web.ctx, ids, bool(force))
-        notice = (f"{out['new_jobs']} new job(s) for {len(out['dumps'])} dump(s)"
-                  if out["dumps"] else "nothing to reprocess: every result is current")
-        return RedirectResponse("/jobs?" + urlencode({"notice": notice}), 303)
+        log.info("reprocessing from the pages", extra={"token_id": user.token_id,
+                                                       "dumps": len(out["dumps"]),
+                                                       "new_jobs": out["new_jobs"]})
+        return RedirectResponse("/jobs?" + urlencode({"new_jobs": out["new_jobs"],
+                                                      "dumps": len(out["dumps"])}), 303)

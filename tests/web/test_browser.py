@@ -144,9 +144,18 @@ def window_span(page) -> float:
     return b - a
 
 
+def wait_until(page, expression: str, timeout_s: float = 30.0):
+    """Poll ``expression`` until truthy (the pages' CSP forbids Playwright's in-page eval)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if value := page.evaluate(expression):
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"{expression} still false after {timeout_s} s on {page.url}")
+
+
 def wait_reload(page, before: str) -> None:
-    page.wait_for_function(f"document.getElementById('charts').dataset.loaded !== '{before}'",
-                           timeout=30_000)
+    wait_until(page, f"document.getElementById('charts').dataset.loaded !== '{before}'")
 
 
 def upload_files(tmp: Path) -> tuple[Path, Path]:
@@ -162,6 +171,7 @@ def test_a_user_signs_in_reads_a_flight_uploads_and_signs_out(up, browser, tmp_p
     page = browser.new_page(viewport={"width": 1280, "height": 900}, accept_downloads=True)
     errors: list = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
 
     # sign in with the keyboard: the skip link first, the token field focused
     page.goto(up.url + "/")
@@ -243,8 +253,7 @@ def test_a_user_signs_in_reads_a_flight_uploads_and_signs_out(up, browser, tmp_p
     page.set_input_files("#upload-file", str(dump))
     page.set_input_files("#upload-aircraft", str(aircraft))
     page.click("#upload-button")
-    page.wait_for_function("document.getElementById('upload-status').dataset.jobId",
-                           timeout=60_000)
+    wait_until(page, "document.getElementById('upload-status').dataset.jobId", 60.0)
     new_job = page.get_attribute("#upload-status", "data-job-id")
     assert page.evaluate("document.getElementById('upload-progress').value") == 100
     states = []
@@ -298,6 +307,7 @@ def test_a_flight_with_every_document_reads_in_the_browser(up, browser, tmp_path
     page = context.new_page()
     errors: list = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.goto(f"{up.url}/flights/{fid}")
     page.wait_for_selector("#charts[data-loaded]", state="attached", timeout=30_000)
     assert page.locator("section[aria-labelledby=sonde-h] svg").count() == 4  # 2 profiles
@@ -306,7 +316,7 @@ def test_a_flight_with_every_document_reads_in_the_browser(up, browser, tmp_path
     assert "gps_lag" in page.inner_text("#found")
     img = page.locator("img[src$='iteration_1.png']")
     img.scroll_into_view_if_needed()
-    page.wait_for_function("[...document.images].every((i) => i.complete)")
+    wait_until(page, "[...document.images].every((i) => i.complete)")
     assert img.evaluate("i => i.naturalWidth") > 100
     check_accessibility(page)
     shot(up, page, "08-flight-with-documents", full_page=True)

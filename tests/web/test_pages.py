@@ -160,7 +160,9 @@ def test_bearer_tokens_work_without_a_session_or_csrf(site):
     r = c.post("/jobs/reprocess", headers=site.headers("admin"), data={"flight_ids": FLIGHT,
                                                                        "force": "1"},
                follow_redirects=False)
-    assert r.status_code == 303 and "new+job" in r.headers["location"]
+    assert r.status_code == 303 and r.headers["location"] == "/jobs?new_jobs=1&dumps=1"
+    html = c.get(r.headers["location"], headers=site.headers("admin")).text
+    assert "1 new job(s) for 1 dump(s)" in html
 
 
 def test_forms_from_a_session_need_its_csrf_value(site):
@@ -188,6 +190,13 @@ def test_a_bad_upload_from_the_page_is_a_4xx_in_words(site):
     r = c.post("/jobs/upload", headers=site.headers("uploader"),
                files={"file": ("notes.txt", b"not a CAN log")})
     assert r.status_code == 422 and "no raw CAN log" in r.json()["error"]["message"]
+
+
+def test_pages_are_never_framed_and_load_only_from_the_site(site):
+    r = fresh(site).get("/", headers=site.headers("reader"))
+    csp = r.headers["content-security-policy"]
+    assert "default-src 'self'" in csp and "frame-ancestors 'none'" in csp
+    assert r.headers["x-content-type-options"] == "nosniff"
 
 
 def test_the_sign_in_page_reflects_no_text(site):
