@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 HEALTH_ORDER = ("ok", "degraded", "failed")
 HEALTH_WORDS = {"ok": "ok", "success": "ok", "succeeded": "ok", "passed": "ok", "good": "ok",
                 "degraded": "degraded", "warning": "degraded", "warn": "degraded",
-                "partial": "degraded", "skipped": "degraded",
+                "partial": "degraded", "skipped": "skipped", "skip": "skipped",
                 "failed": "failed", "fail": "failed", "error": "failed"}
 SORTS = ("date", "aircraft", "duration")
 PAGE_SIZES = (25, 50, 100, 200)
@@ -44,13 +44,16 @@ def _status_word(entry) -> str | None:
 
 
 def stage_health(report: dict | None) -> dict:
-    """Overall ok / degraded / failed and each stage's, from ``report["stages"]``.
+    """Overall ok / degraded / failed, each stage's status and reasons, from ``report``.
 
-    The summary may be a mapping stage -> status (a word or an object with ``status``) or a
-    list of objects with ``name`` and ``status``; anything else, or no summary, is
-    ``unknown`` (results from chains that did not write one).
+    The chain writes ``report["stages"]`` (processing.stage_health): stage -> ``{"status",
+    "reasons", "checks"}``, and ``report["status"]``, the worst stage's. Read defensively:
+    a status may also be a bare word, the summary a list of objects with ``name``; skipped
+    stages do not count (as in the chain); a stage whose status cannot be read makes an
+    otherwise ok flight degraded; no summary at all (older chains) is ``unknown``.
     """
-    stages = (report or {}).get("stages")
+    report = report if isinstance(report, dict) else {}
+    stages = report.get("stages")
     items: list[tuple[str, object]] = []
     if isinstance(stages, dict):
         items = list(stages.items())
@@ -58,13 +61,28 @@ def stage_health(report: dict | None) -> dict:
         items = [(str(e.get("name") or e.get("stage") or k), e) if isinstance(e, dict)
                  else (str(k), e) for k, e in enumerate(stages)]
     if not items:
-        return {"overall": "unknown", "stages": {}}
+        return {"overall": "unknown", "stages": {}, "reasons": {}}
     per = {name: _status_word(e) or "unknown" for name, e in items}
+    reasons = {name: [str(r) for r in e.get("reasons") or []] for name, e in items
+               if isinstance(e, dict) and isinstance(e.get("reasons"), list)}
     known = [w for w in per.values() if w in HEALTH_ORDER]
-    overall = max(known, key=HEALTH_ORDER.index) if known else "unknown"
-    if known and len(known) < len(per) and overall == "ok":
+    overall = max(known, key=HEALTH_ORDER.index) if known else "ok"
+    if "unknown" in per.values() and overall == "ok":
         overall = "degraded"  # a stage that reports nothing readable is not ok
-    return {"overall": overall, "stages": per}
+    stated = HEALTH_WORDS.get(str(report.get("status", "")).lower())
+    if stated in HEALTH_ORDER and HEALTH_ORDER.index(stated) > HEALTH_ORDER.index(overall):
+        overall = stated  # the chain's own verdict, when it is the worse one
+    return {"overall": overall, "stages": per, "reasons": reasons}
+
+
+def stage_warnings(report: dict | None, health: dict) -> list[str]:
+    """The report's warnings, or one line per stage that is not ok."""
+    given = (report or {}).get("warnings") if isinstance(report, dict) else None
+    if isinstance(given, list) and all(isinstance(w, str) for w in given):
+        return given
+    return [f"{name}: {word}" + (f" ({'; '.join(health['reasons'][name])})"
+                                 if health["reasons"].get(name) else "")
+            for name, word in health["stages"].items() if word in ("degraded", "failed")]
 
 
 def loop_finding(diagnosis: dict | None) -> str:
@@ -85,6 +103,7 @@ class Summary:
     health: dict
     finding: str
     skipped: dict
+    warnings: list[str]
 
 
 class SummaryCache:
@@ -120,8 +139,11 @@ class SummaryCache:
     def _read(self, res: Result) -> Summary:
         report = self._doc(res, "report")
         diagnosis = self._doc(res, "diagnosis") if "diagnosis" in res.documents else None
-        return Summary(stage_health(report), loop_finding(diagnosis),
-                       (report or {}).get("skipped") or {})
+        health = stage_health(report)
+        skipped = (report or {}).get("skipped")
+        return Summary(health, loop_finding(diagnosis),
+                       skipped if isinstance(skipped, dict) else {},
+                       stage_warnings(report, health))
 
 
 # ------------------------------------------------------------------------------ flights
@@ -199,30 +221,34 @@ def best_matches(s, flight_ids: list[str]) -> dict[str, SoundingMatch]:
 
 # ------------------------------------------------------------------------------ jobs
 
-def job_page(catalog_url: str, page: int, per_page: int, state: str | None = None) -> dict:
-    """Newest jobs first, with the total."""
-    where = [Job.state == state] if state else []
+def job_page(catalog_url: str, page: int, per_page: int, cache: SummaryCache | None = None
+             ) -> dict:
+    """Newest jobs first, with the total; finished jobs with their results' warnings."""
     with session_scope(catalog_url) as s:
-        total = s.scalar(select(func.count()).select_from(Job).where(*where))
-        jobs = list(s.scalars(select(Job).where(*where).order_by(Job.created_at.desc(), Job.id)
+        total = s.scalar(select(func.count()).select_from(Job))
+        jobs = list(s.scalars(select(Job).order_by(Job.created_at.desc(), Job.id)
                               .offset((page - 1) * per_page).limit(per_page)))
-    return {"rows": [job_view(j) for j in jobs], "total": total}
+        done = [j.id for j in jobs if j.state == "succeeded"]
+        results = list(s.scalars(select(Result).where(Result.job_id.in_(done)))) \
+            if done and cache is not None else []
+    warned: dict[str, list[str]] = {}
+    for res in results:
+        warned.setdefault(res.job_id, []).extend(
+            f"{res.flight_id} {w}" for w in cache.get(res).warnings)
+    return {"rows": [job_view(j, warned.get(j.id, [])) for j in jobs], "total": total}
 
 
-def jobs_by_id(catalog_url: str, ids: list[str]) -> list[dict]:
-    with session_scope(catalog_url) as s:
-        return [job_view(j) for j in s.scalars(select(Job).where(Job.id.in_(ids)))]
-
-
-def job_view(j: Job) -> dict:
+def job_view(j: Job, warnings: list[str] = ()) -> dict:
     """A job as the page shows it: the error and warnings as sentences."""
     err = j.error if isinstance(j.error, dict) else None
     message = (err or {}).get("message") or (str(j.error) if j.error else None)
+    if j.state != "failed" and message:
+        warnings = [message, *warnings]
     return {"job_id": j.id, "dump_id": j.dump_id, "kind": j.kind, "state": j.state,
             "stage": j.stage, "progress": round(float(j.progress or 0.0), 4),
             "flights": list(j.flights or []), "attempts": j.attempts,
             "error": message if j.state == "failed" else None,
-            "warning": message if j.state != "failed" else None,
+            "warning": "; ".join(warnings) or None,
             "created_at": j.created_at.strftime("%Y-%m-%d %H:%M:%S UTC"),
             "finished_at": j.finished_at.strftime("%Y-%m-%d %H:%M:%S UTC")
             if j.finished_at else None}

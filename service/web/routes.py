@@ -281,6 +281,7 @@ def _flight_routes(r: APIRouter, web: Web, html) -> None:
             diagnosis = _document(web, res, "diagnosis")
             ctx.update(
                 health=summary.health, skipped=summary.skipped, finding=summary.finding,
+                warnings=summary.warnings,
                 track=_track(web, flight_id, res),
                 radiosonde=_document(web, res, "radiosonde"),
                 profiles=figures.radiosonde_figures(_document(web, res, "radiosonde") or {}),
@@ -355,7 +356,7 @@ def _job_routes(r: APIRouter, web: Web, html) -> None:
         if dumps is not None:
             notice = (f"{new_jobs or 0} new job(s) for {dumps} dump(s)" if dumps else
                       "nothing to reprocess: every result is current")
-        got = data.job_page(web.ctx.catalog, page, per_page)
+        got = data.job_page(web.ctx.catalog, page, per_page, web.summaries)
         return web.render(request, "jobs.html", user=user, section="jobs", rows=got["rows"],
                           total=got["total"], page=page, per_page=per_page,
                           pages=max(1, math.ceil(got["total"] / per_page)), notice=notice)
@@ -364,7 +365,7 @@ def _job_routes(r: APIRouter, web: Web, html) -> None:
     def jobs_live(request: Request, page: Annotated[int, Query(ge=1, le=10**6)] = 1,
                   per_page: Annotated[int, Query(ge=1, le=200)] = 50):
         web.sessions.user(request)
-        return JSONResponse(data.job_page(web.ctx.catalog, page, per_page))
+        return JSONResponse(data.job_page(web.ctx.catalog, page, per_page, web.summaries))
 
     @r.post("/jobs/upload", status_code=202)
     async def upload(request: Request):

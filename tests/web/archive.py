@@ -129,8 +129,13 @@ def _documents(folder: Path, frames: dict, t, u, v, w, lat, lon, seed: int) -> N
                                                np.radians(90.0))]}
     report = {"flight_id": folder.name, "processing_version": PROCESSING_VERSION,
               "products": list(frames),
-              "stages": {"navigation": {"status": "ok"}, "temperature": {"status": "ok"},
-                         "wind": {"status": "degraded", "reason": "ADP invalid in bursts"}}}
+              "stages": {"navigation": {"status": "ok", "reasons": [], "checks": {}},
+                         "temperature": {"status": "ok", "reasons": [], "checks": {}},
+                         "wind": {"status": "degraded", "reasons": ["ADP invalid in bursts"],
+                                  "checks": {}},
+                         "radiosonde": {"status": "skipped", "reasons": ["no sounding"],
+                                        "checks": {}}},
+              "status": "degraded", "warnings": ["wind: degraded (ADP invalid in bursts)"]}
     docs = {"report": report, "radiosonde": radiosonde, "turbulence": turbulence,
             "diagnosis": json.loads(DIAGNOSIS_EXAMPLE.read_text())}
     for name, doc in docs.items():

@@ -274,16 +274,36 @@ def test_the_flight_table_shows_health_the_loops_finding_and_refuses_bad_queries
         assert c.get(f"/?{bad}", headers=h).status_code == 422, bad
 
 
-@pytest.mark.parametrize(("stages", "overall"), [
-    ({"navigation": {"status": "ok"}, "wind": "failed"}, "failed"),
-    ([{"name": "navigation", "status": "ok"}, {"name": "wind", "status": "warning"}],
+@pytest.mark.parametrize(("report", "overall"), [
+    ({"stages": {"navigation": {"status": "ok"}, "wind": "failed"}}, "failed"),
+    ({"stages": [{"name": "navigation", "status": "ok"}, {"name": "wind", "status": "warning"}]},
      "degraded"),
-    ({"navigation": {"status": "ok"}, "wind": {"odd": 1}}, "degraded"),
-    ({"navigation": "ok"}, "ok"), (None, "unknown"), ("garbage", "unknown"), ({}, "unknown"),
+    ({"stages": {"navigation": {"status": "ok"}, "wind": {"odd": 1}}}, "degraded"),
+    ({"stages": {"navigation": {"status": "ok"}, "radiosonde": {"status": "skipped"}}}, "ok"),
+    ({"stages": {"navigation": {"status": "ok"}}, "status": "failed"}, "failed"),
+    ({"stages": {"navigation": "ok"}}, "ok"), ({}, "unknown"), ({"stages": "garbage"}, "unknown"),
+    ({"stages": {}}, "unknown"), (None, "unknown"), (["not", "a", "report"], "unknown"),
 ])
-def test_stage_health_is_read_defensively(stages, overall):
-    report = {} if stages is None else {"stages": stages}
+def test_stage_health_is_read_defensively(report, overall):
     assert data.stage_health(report)["overall"] == overall
+
+
+def test_warnings_come_from_the_report_or_from_the_stages():
+    report = {"stages": {"wind": {"status": "degraded", "reasons": ["probe iced"]},
+                         "flexure": {"status": "skipped", "reasons": ["off"]}}}
+    health = data.stage_health(report)
+    assert data.stage_warnings(report, health) == ["wind: degraded (probe iced)"]
+    report["warnings"] = ["wind: degraded (probe iced, 12 % of the flight)"]
+    assert data.stage_warnings(report, health) == report["warnings"]
+
+
+def test_the_flight_page_and_its_job_show_the_stage_warnings(site):
+    c, h = fresh(site), site.headers("reader")
+    page = c.get(f"/flights/{FLIGHT}", headers=h).text
+    assert "wind: degraded (ADP invalid in bursts)" in page and "radiosonde: skipped" in page
+    live = c.get("/jobs/live?per_page=200", headers=h).json()["rows"]
+    mine = [j for j in live if j["flights"] == [FLIGHT] and j["state"] == "succeeded"]
+    assert mine and mine[0]["warning"] == f"{FLIGHT} wind: degraded (ADP invalid in bursts)"
 
 
 # ------------------------------------------------------------------------------ series
