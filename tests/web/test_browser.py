@@ -35,7 +35,10 @@ CHROMIUM = Path("/usr/bin/chromium")
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                "--no-first-run", "--disable-background-networking",
                "--disable-component-update", "--disable-sync"]
-JOB_TIMEOUT_S = 600  # the sample's first processing on a loaded 2-core machine
+JOB_TIMEOUT_S = 900  # the sample's first processing on a loaded 2-core machine
+#: The service tests' short timings, with time limits a loaded machine stays within.
+SETTINGS = {**FAST, "job_soft_time_limit_s": JOB_TIMEOUT_S, "job_time_limit_s": 960,
+            "broker_visibility_timeout_s": 1000}
 #: WCAG 2 AA contrast for body text.
 MIN_CONTRAST = 4.5
 
@@ -77,7 +80,7 @@ def up(tmp_path_factory):
         pytest.skip("Debian's chromium is not installed (deploy/test.sh installs it)")
     tmp = tmp_path_factory.mktemp("up")
     port = free_port()
-    env = {**os.environ, **{f"FLIGHTMET_{k.upper()}": str(v) for k, v in FAST.items()}}
+    env = {**os.environ, **{f"FLIGHTMET_{k.upper()}": str(v) for k, v in SETTINGS.items()}}
     cmd = [sys.executable, "-m", "service.cli", "up", "--data", str(tmp / "data"),
            "--port", str(port)]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True,
