@@ -4,7 +4,7 @@ One walk through what a user does: sign in with the keyboard, find the sample fl
 `flightmet up` loads, open it, see the QC shading, zoom a plot down to seconds, download the
 window, upload a dump with its aircraft.toml and watch its job reach done without a reload,
 sign out. Accessibility basics are checked on every page (labels, alt text, contrast).
-Screenshots are written under the test's temporary folder (their paths are printed).
+Screenshots (and the downloaded window) are written to out/web-screenshots/ (gitignored).
 """
 
 from __future__ import annotations
@@ -39,6 +39,8 @@ JOB_TIMEOUT_S = 900  # the sample's first processing on a loaded 2-core machine
 #: The service tests' short timings, with time limits a loaded machine stays within.
 SETTINGS = {**FAST, "job_soft_time_limit_s": JOB_TIMEOUT_S, "job_time_limit_s": 960,
             "broker_visibility_timeout_s": 1000}
+#: Test artefacts, kept after the run (the folder is gitignored).
+SCREENSHOTS = ROOT / "out" / "web-screenshots"
 #: WCAG 2 AA contrast for body text.
 MIN_CONTRAST = 4.5
 
@@ -92,8 +94,9 @@ def up(tmp_path_factory):
         deadline = time.monotonic() + 240
         token = _wait_line(lines, r"admin token \(shown once\): (\S+)", deadline, seen)[1]
         job = _wait_line(lines, r"sample flight uploaded: job (\w+)", deadline, seen)[1]
-        shots = tmp / "screenshots"
-        shots.mkdir()
+        shots = SCREENSHOTS
+        shutil.rmtree(shots, ignore_errors=True)
+        shots.mkdir(parents=True)
         yield Up(f"http://127.0.0.1:{port}", token, job, proc, shots, tmp / "data")
     finally:
         proc.send_signal(signal.SIGTERM)
