@@ -12,6 +12,7 @@ from service.web.svg import Chart, Line
 
 EARTH_RADIUS_KM = 6371.0
 TRACK_POINTS = 3000
+BIAS_BIN_M = 250.0  # the chain's default height bin (processing.radiosonde.compare_flight)
 
 
 def project_km(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,6 +50,18 @@ def _floats(values) -> np.ndarray:
     return np.array([np.nan if v is None else v for v in values or []], dtype=float)
 
 
+def bias_by_height(alt_m, sonde_c, before_c, after_c, width_m: float):
+    """Bin centres (m) and the mean aircraft-minus-sounding bias (degC) per height bin,
+    before and after the lag correction, from the profile's ~1 s series."""
+    alt, sonde, before, after = (np.asarray(a, float) for a in (alt_m, sonde_c, before_c,
+                                                                 after_c))
+    ok = np.isfinite(alt) & np.isfinite(sonde) & np.isfinite(before) & np.isfinite(after)
+    k = np.floor(alt[ok] / width_m).astype(np.int64)
+    keys, inverse, counts = np.unique(k, return_inverse=True, return_counts=True)
+    mean = [np.bincount(inverse, weights=(x[ok] - sonde[ok])) / counts for x in (before, after)]
+    return (keys + 0.5) * width_m, mean[0], mean[1]
+
+
 def radiosonde_figures(doc: dict) -> list[dict]:
     """Per profile: temperature against height, and the bias by height before and after."""
     out = []
@@ -64,19 +77,16 @@ def radiosonde_figures(doc: dict) -> list[dict]:
                         [Line(sonde, alt, "sounding", width=3),
                          Line(before, alt, "aircraft, uncorrected"),
                          Line(after, alt, "aircraft, lag-corrected")])
-        bins = prof.get("bins") or []
-        key = "lower_m" if bins and "lower_m" in bins[0] else "lower_hpa"
-        unit = "height (m)" if key == "lower_m" else "pressure (hPa)"
-        mid = np.array([(b[key] + b[key.replace("lower", "upper")]) / 2 for b in bins], float)
-        bias = Chart(f"Bias by {unit.split()[0]}, aircraft - sounding", "bias (degC)", unit,
-                     [Line(_floats([b.get("bias_before_c") for b in bins]), mid,
-                           "before lag correction"),
-                      Line(_floats([b.get("bias_after_c") for b in bins]), mid,
-                           "after lag correction")], yflip=key == "lower_hpa")
+        width = float((doc.get("criteria") or {}).get("bin_m") or BIAS_BIN_M)
+        mid, before_bias, after_bias = bias_by_height(alt, sonde, before, after, width)
+        bias = Chart(f"Bias by height ({width:.0f} m bins), aircraft - sounding",
+                     "bias (degC)", "height (m)",
+                     [Line(before_bias, mid, "before lag correction"),
+                      Line(after_bias, mid, "after lag correction")])
         out.append({"id": prof.get("id"), "title": title, "before": prof.get("before") or {},
                     "after": prof.get("after") or {}, "distance_km": prof.get("distance_km"),
                     "time_offset_h": prof.get("time_offset_h"),
-                    "svg": profile.render() + (bias.render() if bins else "")})
+                    "svg": profile.render() + (bias.render() if mid.size else "")})
     return out
 
 

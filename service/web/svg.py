@@ -43,7 +43,6 @@ class Chart:
     width: int = 560
     height: int = 360
     equal_aspect: bool = False
-    yflip: bool = False  # pressure axes: high pressure at the bottom
 
     def render(self) -> str:
         return render(self)
@@ -109,7 +108,7 @@ def render(c: Chart) -> str:
         x0, x1 = xm - scale * pw / 2, xm + scale * pw / 2
         y0, y1 = ym - scale * ph / 2, ym + scale * ph / 2
     fx = _axis(x0, x1, c.xlog, ml, ml + pw)
-    fy = _axis(y0, y1, c.ylog, mt, mt + ph) if c.yflip else _axis(y0, y1, c.ylog, mt + ph, mt)
+    fy = _axis(y0, y1, c.ylog, mt + ph, mt)
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {c.width} {c.height}" '
            f'role="img" aria-label="{escape(c.title)}" class="chart">',
            f"<title>{escape(c.title)}</title>",

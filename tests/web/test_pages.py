@@ -363,6 +363,7 @@ def test_the_flight_page_shows_plots_comparison_spectra_and_diagnosis(site):
     assert 'id="c-wind"' in html and 'id="c-temp"' in html and 'id="c-alt"' in html
     assert "Track (projected" in html and "<svg" in html
     assert "before lag correction" in html and "Temperature profile" in html
+    assert "Bias by height (250 m bins)" in html
     assert "-5/3 slope" in html and "EDR" in html
     assert "gps_lag" in html and "Unexplained" in html
     assert "Reprocess this flight" not in html  # readers are not offered it
@@ -384,6 +385,19 @@ def test_a_flight_without_a_result_yet_says_so(site):
     assert c.get("/flights/20260701T000000Z/series/wind", headers=h).status_code == 404
     row = c.get("/?aircraft=D-WAIT", headers=h).text
     assert "unknown" in row and "not run" in row
+
+
+def test_the_bias_by_height_is_the_mean_per_bin():
+    from service.web.figures import bias_by_height
+
+    alt = [10.0, 240.0, 260.0, 490.0, 510.0, np.nan]
+    sonde = [10.0, 10.0, 9.0, 9.0, 8.0, 8.0]
+    before = [10.5, 10.7, 9.1, 9.3, 8.0, 0.0]
+    after = [10.1, 9.9, 9.0, 9.2, 7.5, 0.0]
+    mid, b, a = bias_by_height(alt, sonde, before, after, 250.0)
+    np.testing.assert_allclose(mid, [125.0, 375.0, 625.0])
+    np.testing.assert_allclose(b, [0.6, 0.2, 0.0], atol=1e-12)  # (0.5+0.7)/2, (0.1+0.3)/2
+    np.testing.assert_allclose(a, [0.0, 0.1, -0.5], atol=1e-12)  # (0.1-0.1)/2, (0+0.2)/2
 
 
 def test_the_result_figures_are_served_and_nothing_else(site):
