@@ -98,6 +98,19 @@ def loop_finding(diagnosis: dict | None) -> str:
     return "clean"
 
 
+def read_document(storage, res: Result, name: str, listed_only: bool = True) -> dict | None:
+    """A JSON document of a result folder, or None when absent or unreadable (logged)."""
+    if listed_only and name not in res.documents:
+        return None
+    key = f"{res.storage_key}/{name}.json"
+    try:
+        doc = json.loads(storage.read_bytes(key))
+    except (OSError, ValueError) as exc:
+        log.warning("result document unreadable", extra={"key": key, "error": str(exc)})
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 @dataclass
 class Summary:
     health: dict
@@ -127,18 +140,9 @@ class SummaryCache:
                 self._d.popitem(last=False)
         return summary
 
-    def _doc(self, res: Result, name: str) -> dict | None:
-        key = f"{res.storage_key}/{name}.json"
-        try:
-            doc = json.loads(self.storage.read_bytes(key))
-        except (OSError, ValueError) as exc:
-            log.warning("result document unreadable", extra={"key": key, "error": str(exc)})
-            return None
-        return doc if isinstance(doc, dict) else None
-
     def _read(self, res: Result) -> Summary:
-        report = self._doc(res, "report")
-        diagnosis = self._doc(res, "diagnosis") if "diagnosis" in res.documents else None
+        report = read_document(self.storage, res, "report", listed_only=False)
+        diagnosis = read_document(self.storage, res, "diagnosis")
         health = stage_health(report)
         skipped = (report or {}).get("skipped")
         return Summary(health, loop_finding(diagnosis),

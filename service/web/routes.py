@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
-import json
 import logging
 import math
 import re
@@ -72,7 +71,7 @@ class Web:
         titles = {403: "Not allowed", 404: "Not found", 422: "Not understood"}
         return self.render(request, "error.html", status=exc.status, user=user,
                            status_code=exc.status, title=titles.get(exc.status, "Error"),
-                           message=exc.message, status_text=exc.status)
+                           message=exc.message)
 
 
 def duration_text(seconds: float) -> str:
@@ -237,18 +236,6 @@ def _flight(web: Web, flight_id: str) -> tuple[Flight, Result | None, list[Sound
     return fl, res, matches
 
 
-def _document(web: Web, res: Result, name: str) -> dict | None:
-    if name not in res.documents:
-        return None
-    try:
-        doc = json.loads(web.ctx.storage.read_bytes(f"{res.storage_key}/{name}.json"))
-    except (OSError, ValueError) as exc:
-        log.warning("document unreadable", extra={"result": res.id, "doc": name,
-                                                  "error": str(exc)})
-        return None
-    return doc if isinstance(doc, dict) else None
-
-
 def _figure_names(web: Web, res: Result) -> list[str]:
     st = web.ctx.storage
     top = [n for n in st.list(res.storage_key) if n.endswith(".png")]
@@ -278,15 +265,16 @@ def _flight_routes(r: APIRouter, web: Web, html) -> None:
                "duration_s": (fl.utc_end - fl.utc_start).total_seconds()}
         if res is not None:
             summary = web.summaries.get(res)
-            diagnosis = _document(web, res, "diagnosis")
+            doc = {name: data.read_document(web.ctx.storage, res, name)
+                   for name in ("diagnosis", "radiosonde", "turbulence")}
             ctx.update(
                 health=summary.health, skipped=summary.skipped, finding=summary.finding,
                 warnings=summary.warnings,
                 track=_track(web, flight_id, res),
-                radiosonde=_document(web, res, "radiosonde"),
-                profiles=figures.radiosonde_figures(_document(web, res, "radiosonde") or {}),
-                spectra=figures.spectrum_figures(_document(web, res, "turbulence") or {}),
-                diagnosis=diagnosis, figures=_figure_names(web, res),
+                radiosonde=doc["radiosonde"],
+                profiles=figures.radiosonde_figures(doc["radiosonde"] or {}),
+                spectra=figures.spectrum_figures(doc["turbulence"] or {}),
+                diagnosis=doc["diagnosis"], figures=_figure_names(web, res),
                 formats=[f for f in queries.FORMATS if f != "json"],
                 charts=[p for p in SERIES_VARS if p in res.products])
         return web.render(request, "flight.html", **ctx)
