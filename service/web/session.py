@@ -65,11 +65,23 @@ def secret_key(settings) -> str:
         return settings.session_secret
     path = Path(settings.data_dir) / "session.key"
     if not path.exists():
+        # written whole under another name, then linked: API processes starting together
+        # all end up with the one key that won, never with a half-written file
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        tmp = path.with_name(f".session.key.{os.getpid()}.{secrets.token_hex(4)}")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as f:
             f.write(secrets.token_urlsafe(48))
-    return path.read_text().strip()
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink()
+    key = path.read_text().strip()
+    if len(key) < 32:
+        raise ServiceError(f"{path} holds no usable session key (delete it to make a new one)")
+    return key
 
 
 class Sessions:

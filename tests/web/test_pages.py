@@ -77,6 +77,20 @@ def test_sign_in_sets_a_strict_httponly_signed_expiring_cookie(site):
     assert c.get("/", follow_redirects=False).status_code == 200
 
 
+def test_processes_starting_together_share_one_session_key(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.settings import Settings
+    from service.web.session import secret_key
+
+    settings = Settings(data_dir=tmp_path)
+    with ThreadPoolExecutor(8) as pool:
+        keys = set(pool.map(lambda _: secret_key(settings), range(16)))
+    assert len(keys) == 1 and len(keys.pop()) >= 32
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["session.key"]  # no leftovers
+    assert (tmp_path / "session.key").stat().st_mode & 0o777 == 0o600
+
+
 def test_pages_redirect_to_sign_in_and_scripts_get_the_error_schema(site):
     c = fresh(site)
     r = c.get("/flights/x", headers={"accept": "text/html"}, follow_redirects=False)
