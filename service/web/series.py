@@ -78,7 +78,8 @@ def window(t: np.ndarray, values: dict[str, np.ndarray], flags: np.ndarray | Non
     px = int(np.clip(px, MIN_PX, MAX_PX))
     if t.size == 0:
         return {"t": [], "series": {k: [] for k in values}, "qc": [], "decimated": False,
-                "samples": 0, "offset_s": 0.0}
+                "samples": 0, "offset_s": UNIX_MINUS_GPS_S, "start_gps_s": start,
+                "end_gps_s": end}
     t0 = float(t[0]) if start is None else float(start)
     t1 = float(t[-1]) + 1e-6 if end is None else float(end)
     decimated = t.size > 2 * px

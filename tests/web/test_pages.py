@@ -368,6 +368,8 @@ def test_series_refuse_bad_windows_and_unknown_products(site):
     assert c.get(f"/flights/{FLIGHT}/series/wind?px=10", headers=h).status_code == 422
     assert c.get(f"/flights/{FLIGHT}/series/flex", headers=h).status_code == 404
     assert c.get("/flights/nope/series/wind", headers=h).status_code == 404
+    empty = c.get(f"/flights/{FLIGHT}/series/wind?start=1&end=2", headers=h).json()
+    assert empty["samples"] == 0 and empty["t"] == [] and empty["start_gps_s"] == 1.0
 
 
 # ------------------------------------------------------------------------------ flight page

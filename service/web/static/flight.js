@@ -87,6 +87,10 @@
       return;
     }
     if (mine !== seq) return;  // a newer zoom is on its way
+    if (Object.values(got).some((d) => d.samples === 0)) {
+      windowText.textContent = "no samples in this window; choose Whole flight";
+      return;
+    }
     for (const u of charts) {
       const d = got[u.fm.product];
       offset = d.offset_s;
