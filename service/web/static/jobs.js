@@ -46,6 +46,7 @@
   }
 
   async function refresh() {
+    if (document.hidden) return;  // a tab in the background asks nothing
     const url = "/jobs/live?page=" + table.dataset.page + "&per_page=" + table.dataset.perPage;
     try {
       const r = await fetch(url, {credentials: "same-origin", headers: {Accept: "application/json"}});
