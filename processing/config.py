@@ -74,6 +74,8 @@ class AircraftConfig:
     wing: WingConfig = field(default_factory=WingConfig)
     model: dict = field(default_factory=dict)
     gps_min_latency_ms: float = 22.0
+    #: products stamped on GPS time by the carrier phase's check of the clock map
+    align_to_carrier_phase: bool = True
     dbc: str | None = None
     #: filter-1 options for this aircraft's IMU grade ([imu] table; field names of
     #: processing.navigation.filter1.Filter1Options, e.g. gyro_bias_sigma_deg_h)
@@ -165,6 +167,11 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
     cfg.model = dict(model)
     clock = data.get("clock", {})
     cfg.gps_min_latency_ms = _number(clock, "gps_min_latency_ms", 22.0, source, "clock")
+    align = clock.get("align_to_carrier_phase", True)
+    if not isinstance(align, bool):
+        raise ConfigError(f"{source}: [clock].align_to_carrier_phase must be true or false, "
+                          f"not {align!r}")
+    cfg.align_to_carrier_phase = align
     cfg.dbc = data.get("bus", {}).get("dbc")
     imu = data.get("imu", {})
     if not isinstance(imu, dict):

@@ -25,6 +25,7 @@ import pandas as pd
 from processing import stage_health
 from processing.config import AircraftConfig, load_aircraft, reference_aircraft
 from processing.ingest.flights import Flight, IngestResult, ingest
+from processing.navigation.clock_offset import restamp
 from processing.provenance import (
     PROCESSING_VERSION,
     dump_hash,
@@ -142,7 +143,9 @@ def write_flight(state: FlightState, out_dir: Path, meta: dict) -> FlightOutput:
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
     written = []
-    for name, table in state.products.items():
+    products = {k: v.copy() for k, v in state.products.items()}
+    restamp(products, state.report.get("navigation", {}).get("clock", {}))
+    for name, table in products.items():
         write_product(with_time_columns(table), staging / f"{name}.parquet",
                       {**meta, "product": name})
         written.append(name)

@@ -31,6 +31,7 @@ import numpy as np
 
 from processing import stage_health
 from processing.navigation.antenna_flex import remove_antenna_flex
+from processing.navigation.clock_offset import phase_time_offset
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
 from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
@@ -85,6 +86,16 @@ def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
                                                                 opts.flex_vertical_sigma_ms))
 
 
+def _clock_offset(cfg, fixes, smoothed) -> dict:
+    """The IMU axis less GPS time from the attitude fixes (``[clock]
+    align_to_carrier_phase``; :mod:`processing.navigation.clock_offset`)."""
+    if not cfg.align_to_carrier_phase:
+        return {"applied": False, "reason": "switched off ([clock] align_to_carrier_phase)"}
+    if fixes is None:
+        return {"applied": False, "reason": "no trusted attitude fixes"}
+    return phase_time_offset(fixes, smoothed.table)
+
+
 def run_navigation(state, options: Filter1Options | None = None,
                    use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
@@ -136,6 +147,8 @@ def run_navigation(state, options: Filter1Options | None = None,
     if "filter2_fallback" in notes:
         final.report["filter2_fallback"] = notes["filter2_fallback"]
     smoothed = smooth(final)
+    if "filter2_report" in notes:
+        notes["clock"] = _clock_offset(cfg, fixes, smoothed)
     return final, smoothed, notes
 
 
