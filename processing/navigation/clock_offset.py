@@ -10,15 +10,16 @@ attitude fixes hold at the epochs' exact GPS times, so against pass 1's attitude
 axis) they differ by ``-delta x attitude rate``, with ``delta`` the IMU axis less GPS time.
 
 ``delta`` comes from a weighted least-squares fit of the roll differences against the roll
-rate (with an intercept: a baseline misalignment), over the valid fixes, against the smoothed
-navigation (a forward filter's attitude lags in manoeuvres, which a fit to its rates would
-read as a clock offset). Roll, not heading: the roll rate is large in turbulence and turns,
-and the fixes' heading leans on the prior's pitch. The smoother has used the fixes, which
-pulls it a little towards them: ``delta`` is, if anything, small. It
-is applied when it is significant (over 4 standard deviations and over 2 ms) and plausible
-(under 150 ms): the products made from logger-stamped streams are stamped ``t - delta``
-(``processing.pipeline``), and the report says by how much. The GPS-lag estimate then reads
-as the receiver's own lag plus ``delta`` (docs/bus.md).
+rate (with an intercept: a baseline misalignment) over the valid fixes, against pass 1
+smoothed (a forward filter's attitude lags in manoeuvres, which a fit to its rates would read
+as a clock offset). Roll, not heading: the roll rate is large in turbulence and turns, and the
+fixes' heading leans on the prior's pitch. It is applied when it is significant (over 4
+standard deviations and over 2 ms) and plausible (under 150 ms): filter 1's second pass takes
+the fixes at the IMU axis's instants of their epochs (:func:`on_imu_axis`), and the products
+made from logger-stamped streams are stamped ``t - delta`` (``processing.pipeline``). The
+report says by how much, and what offset is left between pass 2 and the moved fixes
+(``residual_delta_s``, near zero when it worked). The GPS-lag estimate stays on the IMU's
+axis: it reads as the receiver's own lag plus ``delta`` (docs/bus.md).
 """
 
 from __future__ import annotations
@@ -97,6 +98,26 @@ def phase_time_offset(fixes: pd.DataFrame, table: pd.DataFrame) -> dict:
                    "not significant")
     else:
         out.update(applied=True)
+    return out
+
+
+def on_imu_axis(fixes: pd.DataFrame, table: pd.DataFrame, delta_s: float) -> pd.DataFrame:
+    """Attitude fixes as they hold at the IMU axis's instants of their epochs.
+
+    Filter 1 applies a fix at its epoch's time on the IMU's axis, which is ``delta`` away
+    from the fix's own (GPS) instant: the fix's roll and heading are carried there with the
+    navigation's rates, ``angle - delta x rate``.
+    """
+    out = fixes.copy()
+    t = out["gps_time_s"].to_numpy()
+    tn = table["gps_time_s"].to_numpy()
+    for col in ("roll_rad", "heading_rad"):
+        ang = table[col].to_numpy()
+        if col == "heading_rad":
+            ang = np.unwrap(ang)
+        rate = np.interp(t, tn, _rate(tn, ang))
+        out[col] = out[col].to_numpy() - delta_s * rate
+    out["heading_rad"] = np.mod(out["heading_rad"].to_numpy(), 2.0 * np.pi)
     return out
 
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from processing import stage_health
 from processing.navigation.antenna_flex import remove_antenna_flex
-from processing.navigation.clock_offset import phase_time_offset
+from processing.navigation.clock_offset import on_imu_axis, phase_time_offset
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
 from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
@@ -86,14 +86,16 @@ def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
                                                                 opts.flex_vertical_sigma_ms))
 
 
-def _clock_offset(cfg, fixes, smoothed) -> dict:
-    """The IMU axis less GPS time from the attitude fixes (``[clock]
-    align_to_carrier_phase``; :mod:`processing.navigation.clock_offset`)."""
+def _clock_offset(cfg, fixes, pass1) -> tuple[dict, object]:
+    """The IMU axis less GPS time from the attitude fixes against pass 1 smoothed, and the
+    fixes as pass 2 should see them: their values at the IMU axis's epoch instants
+    (``[clock] align_to_carrier_phase``; :mod:`processing.navigation.clock_offset`)."""
     if not cfg.align_to_carrier_phase:
-        return {"applied": False, "reason": "switched off ([clock] align_to_carrier_phase)"}
-    if fixes is None:
-        return {"applied": False, "reason": "no trusted attitude fixes"}
-    return phase_time_offset(fixes, smoothed.table)
+        return {"applied": False, "reason": "switched off ([clock] align_to_carrier_phase)"}, \
+            fixes
+    table = smooth(pass1).table
+    clock = phase_time_offset(fixes, table)
+    return clock, (on_imu_axis(fixes, table, clock["delta_s"]) if clock["applied"] else fixes)
 
 
 def run_navigation(state, options: Filter1Options | None = None,
@@ -134,6 +136,8 @@ def run_navigation(state, options: Filter1Options | None = None,
                 state.residuals["filter2_innovations"] = f2.innovations
             notes["filter2"] = "ran on pass 1's attitude"
             notes["filter2_report"] = f2.report
+            if fixes is not None:
+                notes["clock"], fixes = _clock_offset(cfg, fixes, pass1)
             notes["pass1_innovation_rms_ms"] = pass1.report.get("innovation_rms_ms")
             # Pass 1's stores (transition matrices, covariances) are not needed again: free
             # them before pass 2 builds its own, which halves the stage's peak memory.
@@ -147,8 +151,10 @@ def run_navigation(state, options: Filter1Options | None = None,
     if "filter2_fallback" in notes:
         final.report["filter2_fallback"] = notes["filter2_fallback"]
     smoothed = smooth(final)
-    if "filter2_report" in notes:
-        notes["clock"] = _clock_offset(cfg, fixes, smoothed)
+    if notes.get("clock", {}).get("applied"):
+        # What pass 2 leaves between its attitude and the fixes moved to the IMU's axis.
+        notes["clock"]["residual_delta_s"] = phase_time_offset(fixes, smoothed.table).get(
+            "delta_s")
     return final, smoothed, notes
 
 
