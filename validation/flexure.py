@@ -9,7 +9,7 @@ navigation states). Printed beside the paper's figures (Foster & Chan 2012, sect
 
 * flex vertical velocity removed (RMS of the estimated tip velocity; paper 0.25 m/s) and
   its error against the truth;
-* tip displacement RMS and mean (paper 23 cm, -0.008 m; the simulated wing is stiffer);
+* tip displacement RMS and mean (paper 23 cm, -0.008 m), over the airborne samples;
 * vertical-wind error against the true wind with and without the flex product;
 * spectrum slopes of w with and without the flex terms (paper -1.576 -> -1.614), in the
   0.3-3 Hz fit band and the 0.1-8 Hz wide band that holds the 4 Hz bending mode; the same
@@ -41,8 +41,8 @@ PAPER = {"flex_w_removed_ms": 0.25, "tip_rms_m": 0.23, "slope_without": -1.576,
          "slope_with": -1.614}
 
 
-def _load(seed: int, work: Path, mismatch: bool):
-    s = simulate("turbulence_leg", seed, work, mismatch=mismatch)
+def _load(seed: int, work: Path, mismatch: bool, wing_flex: float = 1.0):
+    s = simulate("turbulence_leg", seed, work, {"wing_flex": wing_flex}, mismatch=mismatch)
     fid = s["flights"][0]["flight_id"]
     flight = ingest(work / "drive").flights[0]
     cfg = load_aircraft(work / "aircraft.toml")
@@ -57,6 +57,10 @@ def _flex_errors(table: pd.DataFrame, truth: pd.DataFrame) -> dict:
     dd_true = np.interp(t, tt, truth["flex_ddot_ms"])
     d_true = np.interp(t, tt, truth["flex_d_m"])
     est = table["ddot_ms"].to_numpy()
+    air &= np.isfinite(est)
+    if not air.any():
+        return {k: float("nan") for k in ("ddot_rms", "ddot_true_rms", "ddot_err_rms", "corr",
+                                           "d_rms", "d_true_rms", "d_mean")}
     return {
         "ddot_rms": float(np.sqrt(np.mean(est[air] ** 2))),
         "ddot_true_rms": float(np.sqrt(np.mean(dd_true[air] ** 2))),
@@ -64,7 +68,7 @@ def _flex_errors(table: pd.DataFrame, truth: pd.DataFrame) -> dict:
         "corr": float(np.corrcoef(est[air], dd_true[air])[0, 1]),
         "d_rms": float(np.sqrt(np.mean(table["d_m"].to_numpy()[air] ** 2))),
         "d_true_rms": float(np.sqrt(np.mean(d_true[air] ** 2))),
-        "d_mean": float(np.mean(table["d_m"])),
+        "d_mean": float(np.mean(table["d_m"].to_numpy()[air])),
     }
 
 
@@ -84,11 +88,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--plots", type=Path, default=None)
+    ap.add_argument("--wing-flex", type=float, default=1.0,
+                    help="the simulated wing's bending gain (0 rigid, 1 default, 2 twice)")
     ap.add_argument("--nominal", action="store_true",
                     help="the simulator's nominal processes instead of a mismatch variant")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        flight, cfg, truth = _load(args.seed, Path(tmp), not args.nominal)
+        flight, cfg, truth = _load(args.seed, Path(tmp), not args.nominal, args.wing_flex)
     nav_state = FlightState(flight, cfg)
     navigation_stage(nav_state)
     nav = nav_state.products["navigation"]
@@ -101,7 +107,8 @@ def main() -> None:
     e = _flex_errors(res.table, truth)
     n = len(res.table)
     variant = "nominal" if args.nominal else "mismatch"
-    print(f"flexure filter on turbulence_leg seed {args.seed} ({variant}, the navigation "
+    print(f"flexure filter on turbulence_leg seed {args.seed} ({variant}, wing_flex "
+          f"{args.wing_flex:g}, the navigation "
           f"stage's product): {n} samples at 40 Hz, "
           f"{elapsed:.2f} s with input preparation and two filter passes "
           f"({n / elapsed:.0f} samples/s)")

@@ -36,6 +36,8 @@ bit   value  meaning
 8     256    no lag correction (``housing_lag`` not modelled)
 9     512    nominal recovery 0.70 used (``recovery_factor`` not modelled)
 10    1024   ADP heater on (status bit 1): informational
+11    2048   implausible: static temperature outside -90..+60 degC or pressure outside
+             100..1100 hPa (a value outside the troposphere's physics is never good data)
 ====  =====  ===================================================================
 """
 
@@ -46,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from processing import stage_health
 from processing.airdata import (
     CP_DRY_J_KG_K,
     GAMMA_DRY,
@@ -56,6 +59,7 @@ from processing.airdata import (
     tas_with_temperature_iteration,
 )
 from processing.config import AircraftConfig
+from processing.stage_health import StageHealth
 from processing.temperature.calibration import (
     CalibrationFit,
     calibration_residuals,
@@ -87,15 +91,20 @@ QC_PARAMS_DEFAULT = 1 << 7
 QC_NO_LAG_CORRECTION = 1 << 8
 QC_NOMINAL_RECOVERY = 1 << 9
 QC_HEATER = 1 << 10
+QC_IMPLAUSIBLE = 1 << 11
+#: Physical limits of the product (degC, hPa).
+PLAUSIBLE_T_C = (-90.0, 60.0)
+PLAUSIBLE_P_HPA = (100.0, 1100.0)
 QC_BITS = {
     "adp_invalid": QC_ADP_INVALID, "iced": QC_ICED, "low_tas": QC_LOW_TAS,
     "missing_input": QC_MISSING, "enclosure_settling": QC_SETTLING,
     "filter_edge": QC_FILTER_EDGE, "lag_parameters_estimated": QC_PARAMS_ESTIMATED,
     "lag_parameters_default": QC_PARAMS_DEFAULT, "no_lag_correction": QC_NO_LAG_CORRECTION,
     "nominal_recovery": QC_NOMINAL_RECOVERY, "heater_on": QC_HEATER,
+    "implausible": QC_IMPLAUSIBLE,
 }
 #: Flags that make a sample unfit for statistics (radiosonde comparison, calibration).
-QC_BAD = QC_ADP_INVALID | QC_ICED | QC_LOW_TAS | QC_MISSING
+QC_BAD = QC_ADP_INVALID | QC_ICED | QC_LOW_TAS | QC_MISSING | QC_IMPLAUSIBLE
 
 STATUS_VALID = 0x01
 STATUS_HEATER = 0x02
@@ -297,6 +306,10 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
                                             if len(resid) else None)
     static_c = np.where((flags & (QC_ADP_INVALID | QC_MISSING)) != 0, np.nan, static_c)
     uncorrected_c = np.where(np.isnan(therm_c), np.nan, sol_u.static_temperature_k - KELVIN)
+    with np.errstate(invalid="ignore"):
+        outside = ((static_c < PLAUSIBLE_T_C[0]) | (static_c > PLAUSIBLE_T_C[1])
+                   | (p / 100.0 < PLAUSIBLE_P_HPA[0]) | (p / 100.0 > PLAUSIBLE_P_HPA[1]))
+    flags[outside] |= QC_IMPLAUSIBLE
     product = pd.DataFrame({
         "gps_time_s": t,
         "static_temperature_c": static_c,
@@ -335,3 +348,11 @@ def temperature_stage(state, options: TemperatureOptions | None = None) -> None:
     state.products["temperature"] = result.product
     state.residuals["temperature_calibration"] = result.calibration_residuals
     state.report["temperature"] = result.report
+    flags = result.product["qc_flags"].to_numpy()
+    health = StageHealth()
+    measured = (flags & (QC_ADP_INVALID | QC_MISSING | QC_LOW_TAS)) == 0
+    n_bad = int(np.count_nonzero((flags & QC_IMPLAUSIBLE)[measured]))
+    health.checks["implausible_samples"] = n_bad
+    if n_bad > 0.01 * max(int(measured.sum()), 1):
+        health.degrade(f"{n_bad} samples outside physical limits (QC bit 11)")
+    stage_health.record(state.report, "temperature", health)
