@@ -117,6 +117,9 @@ def _number(table: dict, key: str, default, source: str, section: str):
 
 def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
     """An AircraftConfig from the TOML tables (validated, with the reference defaults)."""
+    from processing.config_checks import check_tables
+
+    check_tables(data, source)
     cfg = AircraftConfig(source=source)
     cfg.name = str(data.get("aircraft", {}).get("name", cfg.name))
     pos = data.get("positions")

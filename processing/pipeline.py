@@ -47,6 +47,8 @@ class FlightState:
     residuals: dict[str, pd.DataFrame] = field(default_factory=dict)
     documents: dict[str, dict] = field(default_factory=dict)
     report: dict = field(default_factory=dict)
+    #: the running stage reports how far it is (0..1) through this, when set by run_flight
+    stage_progress: Callable[[float], None] | None = None
 
 
 def default_stages() -> list[tuple[str, Callable[[FlightState], None]]]:
@@ -114,6 +116,8 @@ def run_flight(state: FlightState, progress: Progress | None = None) -> None:
     for k, (name, func) in enumerate(stages):
         if progress:
             progress(k / max(len(stages), 1), name)
+            state.stage_progress = (lambda f, k=k, name=name:
+                                    progress((k + min(max(f, 0.0), 1.0)) / len(stages), name))
         t0 = time.perf_counter()
         func(state)
         timings[name] = round(time.perf_counter() - t0, 3)

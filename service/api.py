@@ -36,7 +36,8 @@ from service import app_logic, uploads
 from service.auth import authorise
 from service.catalog.db import session_scope
 from service.catalog.models import JOB_STATES, Job, Token
-from service.errors import ErrorResponse, InvalidRequest, ServiceError, error_doc
+from service.errors import ErrorResponse, InvalidRequest, ServiceError, TooLarge, error_doc
+from service.params import parse_time
 from service.settings import Settings, get_settings
 
 log = logging.getLogger("service.api")
@@ -61,6 +62,10 @@ class JobOut(BaseModel):
     state: Literal["queued", "running", "succeeded", "failed"]
     progress: float = Field(ge=0.0, le=1.0)
     stage: str | None
+    stages: dict[str, Any] = Field(
+        description="each stage's fraction done (or \"failed: <why>\" for a diagnosis "
+                    "that failed while the products are complete)")
+    config_version: int | None
     flights: list[str]
     error: dict[str, Any] | None = Field(
         description="on failure: status (4xx: the dump is at fault, 5xx: flightmet), code, "
@@ -72,15 +77,29 @@ class JobOut(BaseModel):
     finished_at: dt.datetime | None
 
 
+class Page(BaseModel):
+    total: int = Field(description="items matching the filters, over all pages")
+    offset: int
+    limit: int
+    next_offset: int | None = Field(description="offset of the next page (null: last page)")
+
+
 class FlightOut(BaseModel):
-    flight_id: str
+    flight_id: str = Field(description="catalog key: UTC start, aircraft, dump hash prefix")
+    source_flight_id: str = Field(description="the chain's flight id (UTC start second)")
     dump_id: str
     aircraft: str
     date: str
     utc_start: dt.datetime
     utc_end: dt.datetime
+    duration_s: float | None
+    complete: bool = Field(description="no file of this copy was found cut short")
     lat_deg: float | None
     lon_deg: float | None
+    group_id: str = Field(description="copies of one flight (overlapping, same aircraft)")
+    primary: bool = Field(description="the copy that stands for its group (complete, "
+                                      "longest)")
+    copies: list[str] = Field(description="the other copies of this flight")
     state: str
     processing_version: str | None
     config_hash: str | None
@@ -89,8 +108,47 @@ class FlightOut(BaseModel):
     current: bool = Field(description="the result is from the current processing version")
 
 
-class FlightsOut(BaseModel):
+class FlightsOut(Page):
     flights: list[FlightOut]
+
+
+class JobsOut(Page):
+    jobs: list[JobOut]
+
+
+class DumpOut(BaseModel):
+    dump_id: str
+    filename: str
+    size_bytes: int
+    state: Literal["accepted", "rejected"]
+    rejected: dict[str, Any] | None = Field(description="why the chain could not read it")
+    config_version: int
+    configs: list[dict[str, Any]] = Field(description="every configuration version")
+    flights: list[str]
+    created_at: dt.datetime
+
+
+class DumpsOut(Page):
+    dumps: list[DumpOut]
+
+
+class SoundingListOut(Page):
+    soundings: list[dict[str, Any]]
+
+
+class ConfigOut(BaseModel):
+    dump_id: str
+    config_version: int
+    config_hash: str
+    job_id: str
+
+
+class TokenOut(BaseModel):
+    id: int
+    role: str
+    name: str
+    created_at: dt.datetime
+    revoked_at: dt.datetime | None
 
 
 class SoundingsOut(BaseModel):
@@ -276,11 +334,40 @@ def _router(ctx: app_logic.Context) -> APIRouter:
         request.app.state.uploaded.inc(got.size)
         return out
 
+    @r.get("/jobs", response_model=JobsOut, tags=["jobs"],
+           responses=error_doc(*AUTH_ERRORS, 422))
+    def jobs(_t: Reader, state: Literal["queued", "running", "succeeded", "failed"] | None = None,
+             dump_id: str | None = None, limit: Limit = 100, offset: Offset = 0):
+        """Jobs, newest first, one page of them."""
+        return app_logic.list_jobs(ctx, state, dump_id, limit, offset)
+
     @r.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"],
            responses=error_doc(*AUTH_ERRORS, 404, 422))
     def job(_t: Reader, job_id: str):
         """A job's state, progress and stage; on failure the reason."""
         return app_logic.job_status(ctx, job_id)
+
+    @r.get("/dumps", response_model=DumpsOut, tags=["dumps"],
+           responses=error_doc(*AUTH_ERRORS, 422))
+    def dumps(_t: Reader, state: Literal["accepted", "rejected"] | None = None,
+              limit: Limit = 100, offset: Offset = 0):
+        """Every dump accepted, newest first (rejected ones with the reason)."""
+        return app_logic.list_dumps(ctx, state, limit, offset)
+
+    @r.get("/dumps/{dump_id}", response_model=DumpOut, tags=["dumps"],
+           responses=error_doc(*AUTH_ERRORS, 404, 422))
+    def dump(_t: Reader, dump_id: str):
+        """A dump, its configuration versions and its flights."""
+        return app_logic.dump_info(ctx, dump_id)
+
+    @r.put("/dumps/{dump_id}/config", response_model=ConfigOut, status_code=202,
+           tags=["admin"], openapi_extra=TOML_DOC,
+           responses=error_doc(*AUTH_ERRORS, 404, 409, 413, 422))
+    async def dump_config(token: Admin, dump_id: str, request: Request, reason: str = ""):
+        """A new configuration version of a dump (aircraft.toml as the body) and its job."""
+        text = await _small_body(request)
+        return await run_in_threadpool(app_logic.set_dump_config, ctx, dump_id, text,
+                                       token.id, reason)
 
     @r.get("/flights", response_model=FlightsOut, tags=["flights"],
            responses=error_doc(*AUTH_ERRORS, 422))
@@ -290,10 +377,18 @@ def _router(ctx: app_logic.Context) -> APIRouter:
                 aircraft: str | None = None,
                 state: Literal["queued", "running", "succeeded", "failed"] | None = None,
                 processing_version: str | None = None,
-                limit: Annotated[int, Query(ge=1, le=10000)] = 1000):
-        """Flights with their state, date and processing version."""
-        return {"flights": app_logic.list_flights(ctx, date_from, date_to, aircraft, state,
-                                                  processing_version, limit)}
+                copies: Annotated[bool, Query(description="every copy of each flight, not "
+                                                          "only the primary")] = False,
+                limit: Limit = 100, offset: Offset = 0):
+        """Flights with their state, date and processing version, one page of them."""
+        return app_logic.list_flights(ctx, date_from, date_to, aircraft, state,
+                                      processing_version, limit, offset, copies)
+
+    @r.get("/flights/{flight_id}", response_model=FlightOut, tags=["flights"],
+           responses=error_doc(*AUTH_ERRORS, 404, 422))
+    def flight(_t: Reader, flight_id: str):
+        """One flight (any copy) and its copies."""
+        return app_logic.flight_info(ctx, flight_id)
 
     for product in ("wind", "temperature", "navigation"):
         _product_route(r, ctx, product)
@@ -312,6 +407,12 @@ def _router(ctx: app_logic.Context) -> APIRouter:
                                            got.filename, reprocess)
         finally:
             app_logic.discard_upload(got.path)
+
+    @r.get("/soundings", response_model=SoundingListOut, tags=["soundings"],
+           responses=error_doc(*AUTH_ERRORS, 422))
+    def sounding_list(_t: Reader, limit: Limit = 100, offset: Offset = 0):
+        """Soundings by launch time, one page of them."""
+        return app_logic.list_soundings(ctx, limit, offset)
 
     @r.post("/reprocess", response_model=ReprocessOut, tags=["admin"],
             responses=error_doc(*AUTH_ERRORS, 404, 422))
@@ -332,8 +433,27 @@ async def _receive(request: Request, ctx: app_logic.Context, limit: int | None =
         raise InvalidRequest("the client went away before the upload was complete") from exc
 
 
-Start = Annotated[float | None, Query(description="GPS seconds, inclusive")]
-End = Annotated[float | None, Query(description="GPS seconds, exclusive")]
+Start = Annotated[str | None, Query(
+    description="inclusive: GPS seconds or ISO 8601 UTC (2026-04-30T02:00:00Z)")]
+End = Annotated[str | None, Query(
+    description="exclusive: GPS seconds or ISO 8601 UTC (2026-04-30T02:10:00Z)")]
+Limit = Annotated[int, Query(ge=1, le=1000, description="items per page")]
+Offset = Annotated[int, Query(ge=0, le=2**31, description="items to skip")]
+TOML_DOC = {"requestBody": {"required": True, "content": {
+    "application/toml": {"schema": {"type": "string"}},
+    "text/plain": {"schema": {"type": "string"}}}}}
+SMALL_BODY_BYTES = 1024 * 1024
+
+
+async def _small_body(request: Request) -> str:
+    """A small text body (an aircraft.toml), read with a size limit."""
+    uploads.check_length(request, SMALL_BODY_BYTES)
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > SMALL_BODY_BYTES:
+            raise TooLarge(f"the body is over {SMALL_BODY_BYTES} bytes")
+    return body.decode("utf-8", "replace")
 Vars = Annotated[str | None, Query(description="comma-separated variable names")]
 Rate = Annotated[int | None, Query(
     description="20, 5 or 1 Hz, by block averaging (default: the product's own rate)",
@@ -343,8 +463,8 @@ Format = Literal["json", "csv", "parquet"]
 
 def _product_response(ctx, flight_id, product, start, end, vars, rate, fmt) -> Response:
     names = [v.strip() for v in vars.split(",") if v.strip()] if vars else None
-    body, media = app_logic.query_product(ctx, flight_id, product, start, end, names, rate,
-                                          fmt)
+    body, media = app_logic.query_product(ctx, flight_id, product, parse_time(start, "start"),
+                                          parse_time(end, "end"), names, rate, fmt)
     return Response(body, media_type=media)
 
 

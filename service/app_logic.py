@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from processing.config import AircraftConfig, load_aircraft, parse_aircraft, reference_aircraft
@@ -32,6 +32,7 @@ from service.catalog.models import (
     JOB_STATES,
     AircraftConfigRow,
     Dump,
+    DumpConfig,
     Flight,
     Job,
     Result,
@@ -39,7 +40,8 @@ from service.catalog.models import (
     SoundingRow,
     utcnow,
 )
-from service.errors import BadUpload, InvalidRequest, NotFound
+from service.errors import BadUpload, Conflict, InvalidRequest, NotFound
+from service.identity import copies_of
 from service.settings import Settings
 from service.storage import Storage, dump_key, sounding_key
 
@@ -88,25 +90,58 @@ def default_config(ctx: Context) -> AircraftConfig:
 
 
 def parse_aircraft_text(text: str, source: str = "aircraft.toml") -> AircraftConfig:
+    """An uploaded aircraft.toml, checked as ``parse_aircraft`` does and for the service:
+    no DBC path outside the project's own, [imu] options of the right names and kinds."""
     try:
-        return parse_aircraft(tomllib.loads(text), source)
+        cfg = parse_aircraft(tomllib.loads(text), source)
     except tomllib.TOMLDecodeError as exc:
         raise BadUpload(f"{source}: not valid TOML ({exc})") from exc
+    if cfg.dbc is not None and (Path(cfg.dbc).is_absolute() or ".." in Path(cfg.dbc).parts):
+        raise BadUpload(f"{source}: [bus].dbc must name a DBC shipped with flightmet, not "
+                        "a path")
+    _check_imu_options(cfg, source)
+    return cfg
+
+
+def _check_imu_options(cfg: AircraftConfig, source: str) -> None:
+    """Each [imu] option known to filter 1 and of the kind of its default."""
+    from dataclasses import fields
+
+    from processing.navigation.filter1 import Filter1Options
+
+    defaults = {f.name: f.default for f in fields(Filter1Options)}
+    for key, value in cfg.imu.items():
+        if key not in defaults:
+            raise BadUpload(f"{source}: [imu] has no option {key!r}")
+        want = type(defaults[key])
+        if want in (int, float):
+            ok = isinstance(value, int | float if want is float else int) and \
+                not isinstance(value, bool)
+        else:
+            ok = isinstance(value, want)
+        if not ok or (want is float and value < 0):
+            raise BadUpload(f"{source}: [imu].{key} must be a {want.__name__}"
+                            f"{' >= 0' if want is float else ''}, not {value!r}")
 
 
 def dump_config(ctx: Context, dump: Dump) -> AircraftConfig:
-    """The configuration a dump is processed with now (its own, or the default)."""
-    if dump.aircraft_sha256 is None:
+    """The configuration a dump is processed with now (its current version, or the default)."""
+    return config_for(ctx, dump.aircraft_sha256)
+
+
+def config_for(ctx: Context, aircraft_sha256: str | None) -> AircraftConfig:
+    """A stored aircraft configuration by its sha256 (None: the service default)."""
+    if aircraft_sha256 is None:
         return default_config(ctx)
-    if dump.aircraft_sha256 not in ctx._configs:
+    if aircraft_sha256 not in ctx._configs:
         with session_scope(ctx.catalog) as s:
-            row = s.get(AircraftConfigRow, dump.aircraft_sha256)
-            ctx._configs[dump.aircraft_sha256] = parse_aircraft_text(row.text, row.name)
-    return ctx._configs[dump.aircraft_sha256]
+            row = s.get(AircraftConfigRow, aircraft_sha256)
+            ctx._configs[aircraft_sha256] = parse_aircraft_text(row.text, row.name)
+    return ctx._configs[aircraft_sha256]
 
 
-def store_aircraft(ctx: Context, text: str) -> str:
-    """Validate and keep an uploaded aircraft.toml; its sha256."""
+def store_aircraft(ctx: Context, text: str) -> tuple[str, AircraftConfig]:
+    """Validate and keep an uploaded aircraft.toml; its sha256 and the configuration."""
     cfg = parse_aircraft_text(text)
     sha = hashlib.sha256(text.encode()).hexdigest()
     try:
@@ -115,7 +150,32 @@ def store_aircraft(ctx: Context, text: str) -> str:
                 s.add(AircraftConfigRow(sha256=sha, name=cfg.name, text=text))
     except IntegrityError:
         log.info("aircraft configuration stored concurrently", extra={"sha256": sha})
-    return sha
+    return sha, cfg
+
+
+def set_dump_config(ctx: Context, dump_id: str, text: str, token_id: int | None,
+                    reason: str = "") -> dict:
+    """An admin's new configuration version of a dump, and the job that applies it.
+
+    The dump's current results stay what readers see until the new job has switched in
+    its own; the earlier versions stay listed in ``dump_configs``.
+    """
+    sha, cfg = store_aircraft(ctx, text)
+    new_hash = cfg.config_hash()
+    with session_scope(ctx.catalog) as s:
+        dump = get_or_404(s, Dump, dump_id, "dump")
+        if dump_config(ctx, dump).config_hash() == new_hash:
+            raise Conflict(f"dump {dump_id} already has this configuration (version "
+                           f"{dump.config_version}, config hash {new_hash[:16]})")
+        version = dump.config_version + 1
+        s.add(DumpConfig(dump_id=dump_id, version=version, aircraft_sha256=sha,
+                         config_hash=new_hash, created_by=token_id, reason=reason[:500]))
+        dump.aircraft_sha256, dump.config_version = sha, version
+    job_id, _ = ensure_job(ctx, dump_id, "config")
+    log.info("configuration version added", extra={"dump_id": dump_id, "version": version,
+                                                   "job_id": job_id})
+    return {"dump_id": dump_id, "config_version": version, "config_hash": new_hash,
+            "job_id": job_id}
 
 
 # ------------------------------------------------------------------------------ jobs
@@ -128,26 +188,44 @@ def ensure_job(ctx: Context, dump_id: str, kind: str, force: bool = False,
                renew: bool = False) -> tuple[str, bool]:
     """The job for a dump's (hash, version, configuration): an existing one, or a new one.
 
-    Without ``force`` the newest job of the same key is given back; with ``renew`` only
-    while it is still queued or running (its finished results are known to be stale).
+    Without ``force`` the job of the same key is given back; with ``renew`` only while it
+    is still queued or running (a finished one is followed by a re-run keyed on it). The
+    key is unique in the catalog and inserted with "on conflict do nothing", so concurrent
+    requests for the same key get the same job.
     """
     with session_scope(ctx.catalog) as s:
         dump = s.get(Dump, dump_id)
     cfg_hash = dump_config(ctx, dump).config_hash()
     key = job_key(dump_id, cfg_hash)
+    new_id = uuid.uuid4().hex
     with session_scope(ctx.catalog) as s:
-        if not force:
-            existing = s.scalar(select(Job).where(Job.job_key == key)
-                                .order_by(Job.created_at.desc()).limit(1))
-            if existing is not None and (not renew or existing.state in ("queued",
-                                                                          "running")):
-                return existing.id, False
-        job = Job(id=uuid.uuid4().hex, dump_id=dump_id, kind=kind, state="queued",
-                  processing_version=PROCESSING_VERSION, config_hash=cfg_hash, job_key=key,
-                  force=int(force), stage="queued")
-        s.add(job)
-    send_job(ctx, job.id)
-    return job.id, True
+        existing = s.scalar(select(Job).where(Job.job_key == key))
+        if force:
+            key = f"{key}:forced:{new_id}"
+        elif existing is not None and renew and existing.state not in ("queued", "running"):
+            key = f"{key}:after:{existing.id}"
+        elif existing is not None:
+            return existing.id, False
+        created = insert_ignore(s, Job, {
+            "id": new_id, "dump_id": dump_id, "kind": kind, "state": "queued",
+            "processing_version": PROCESSING_VERSION, "config_hash": cfg_hash,
+            "job_key": key, "force": int(force), "stage": "queued",
+            "aircraft_sha256": dump.aircraft_sha256, "config_version": dump.config_version,
+            "progress": 0.0, "attempts": 0, "created_at": utcnow()}, ["job_key"])
+        if not created:
+            return s.scalar(select(Job.id).where(Job.job_key == key)), False
+    send_job(ctx, new_id)
+    return new_id, True
+
+
+def insert_ignore(s, model, values: dict, conflict: list[str]) -> bool:
+    """INSERT ... ON CONFLICT DO NOTHING (SQLite and PostgreSQL); whether a row went in."""
+    if s.get_bind().dialect.name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    else:
+        from sqlalchemy.dialects.sqlite import insert
+    stmt = insert(model).values(**values).on_conflict_do_nothing(index_elements=conflict)
+    return s.execute(stmt).rowcount == 1
 
 
 def send_job(ctx: Context, job_id: str) -> None:
@@ -163,18 +241,87 @@ def send_job(ctx: Context, job_id: str) -> None:
         job.enqueued_at = utcnow()
 
 
+def _job_out(job: Job) -> dict:
+    return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
+            "progress": round(float(job.progress), 4), "stage": job.stage,
+            "stages": dict(job.stages or {}), "config_version": job.config_version,
+            "flights": list(job.flights or []), "error": job.error,
+            "attempts": job.attempts, "processing_version": job.processing_version,
+            "config_hash": job.config_hash, "created_at": job.created_at,
+            "finished_at": job.finished_at}
+
+
 def job_status(ctx: Context, job_id: str) -> dict:
     """What a user sees of a job."""
     with session_scope(ctx.catalog) as s:
-        job = s.get(Job, job_id)
-        if job is None:
-            raise NotFound(f"no job {job_id!r}")
-        return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
-                "progress": round(float(job.progress), 4), "stage": job.stage,
-                "flights": list(job.flights or []), "error": job.error,
-                "attempts": job.attempts, "processing_version": job.processing_version,
-                "config_hash": job.config_hash, "created_at": job.created_at,
-                "finished_at": job.finished_at}
+        return _job_out(get_or_404(s, Job, job_id, "job"))
+
+
+def _paged(s, q, order, offset: int, limit: int) -> tuple[int, list]:
+    total = s.scalar(select(func.count()).select_from(q.subquery()))
+    return total, list(s.scalars(q.order_by(*order).offset(offset).limit(limit)))
+
+
+def list_jobs(ctx: Context, state: str | None = None, dump_id: str | None = None,
+              limit: int = 100, offset: int = 0) -> dict:
+    """Jobs, newest first, filtered by state and dump; one page."""
+    q = select(Job)
+    if state:
+        q = q.where(Job.state == state)
+    if dump_id:
+        q = q.where(Job.dump_id == dump_id)
+    with session_scope(ctx.catalog) as s:
+        total, jobs = _paged(s, q, (Job.created_at.desc(), Job.id), offset, limit)
+        out = [_job_out(j) for j in jobs]
+    return {"jobs": out, **page(total, offset, out, limit)}
+
+
+def _dump_out(s, dump: Dump) -> dict:
+    configs = s.scalars(select(DumpConfig).where(DumpConfig.dump_id == dump.id)
+                        .order_by(DumpConfig.version))
+    flights = s.scalars(select(Flight.id).where(Flight.dump_id == dump.id)
+                        .order_by(Flight.utc_start))
+    return {"dump_id": dump.id, "filename": dump.filename, "size_bytes": dump.size_bytes,
+            "state": dump.state, "rejected": dump.rejected,
+            "config_version": dump.config_version,
+            "configs": [{"version": c.version, "config_hash": c.config_hash,
+                         "aircraft_sha256": c.aircraft_sha256, "reason": c.reason,
+                         "created_at": c.created_at} for c in configs],
+            "flights": list(flights), "created_at": dump.created_at}
+
+
+def list_dumps(ctx: Context, state: str | None = None, limit: int = 100,
+               offset: int = 0) -> dict:
+    """Dumps, newest first; one page."""
+    q = select(Dump)
+    if state:
+        q = q.where(Dump.state == state)
+    with session_scope(ctx.catalog) as s:
+        total, dumps = _paged(s, q, (Dump.created_at.desc(), Dump.id), offset, limit)
+        out = [_dump_out(s, d) for d in dumps]
+    return {"dumps": out, **page(total, offset, out, limit)}
+
+
+def get_or_404(s, model, key: str, what: str):
+    """A catalog row by primary key, or NotFound naming it."""
+    row = s.get(model, key)
+    if row is None:
+        raise NotFound(f"no {what} {key!r}")
+    return row
+
+
+def dump_info(ctx: Context, dump_id: str) -> dict:
+    with session_scope(ctx.catalog) as s:
+        return _dump_out(s, get_or_404(s, Dump, dump_id, "dump"))
+
+
+def list_soundings(ctx: Context, limit: int = 100, offset: int = 0) -> dict:
+    """Soundings by launch time; one page."""
+    with session_scope(ctx.catalog) as s:
+        total, rows = _paged(s, select(SoundingRow),
+                             (SoundingRow.launch_time, SoundingRow.id), offset, limit)
+        out = [_sounding_out(r) for r in rows]
+    return {"soundings": out, **page(total, offset, out, limit)}
 
 
 # ------------------------------------------------------------------------------ uploads
@@ -200,40 +347,67 @@ def validate_dump(ctx: Context, path: Path) -> dict:
 
 def accept_upload(ctx: Context, tmp: Path, sha256: str, size: int, filename: str,
                   aircraft_text: str | None, reprocess: bool, token_id: int | None) -> dict:
-    """Keep a received dump (validated, content-addressed) and give it a job."""
+    """Keep a received dump (validated, content-addressed) and give it a job.
+
+    A dump already known keeps its configuration: an upload of it with another
+    aircraft.toml is refused (409); an admin adds a configuration version instead
+    (``set_dump_config``).
+    """
     try:
         listing = validate_dump(ctx, tmp)
     except BadInput as exc:
         raise BadUpload(str(exc), details=getattr(exc, "details", None)) from exc
-    aircraft_sha = store_aircraft(ctx, aircraft_text) if aircraft_text else None
+    aircraft = store_aircraft(ctx, aircraft_text) if aircraft_text else None
     key = dump_key(sha256, filename)
     with session_scope(ctx.catalog) as s:
         dump = s.get(Dump, sha256)
-        known = dump is not None
-    if known:
+    if dump is not None:
         tmp.unlink(missing_ok=True)
+        _check_same_config(ctx, dump, aircraft)
+        created = False
     else:
         ctx.storage.put_file(tmp, key)
-    _record_dump(ctx, sha256, filename, size, key, aircraft_sha, token_id)
-    job_id, created = ensure_job(ctx, sha256, "upload", force=reprocess)
+        created = _record_dump(ctx, sha256, filename, size, key, aircraft, token_id)
+        if not created:
+            with session_scope(ctx.catalog) as s:
+                _check_same_config(ctx, s.get(Dump, sha256), aircraft)
+    job_id, new_job = ensure_job(ctx, sha256, "upload", force=reprocess)
     log.info("upload accepted", extra={"dump_id": sha256, "job_id": job_id, "bytes": size,
-                                       "duplicate": known, "new_job": created})
-    return {"job_id": job_id, "dump_id": sha256, "duplicate": known, "new_job": created,
-            "contents": listing}
+                                       "duplicate": not created, "new_job": new_job})
+    return {"job_id": job_id, "dump_id": sha256, "duplicate": not created,
+            "new_job": new_job, "contents": listing}
+
+
+def _check_same_config(ctx: Context, dump: Dump, aircraft) -> None:
+    """409 when a re-upload brings a configuration other than the dump's current one."""
+    if aircraft is None:
+        return
+    current = dump_config(ctx, dump).config_hash()
+    if aircraft[1].config_hash() != current:
+        raise Conflict(
+            f"dump {dump.id} is already in the archive with configuration version "
+            f"{dump.config_version} (config hash {current[:16]}); a configuration is changed "
+            f"by an admin with PUT /api/v1/dumps/{dump.id}/config, which keeps the current "
+            "results readable until the new ones are complete",
+            details={"dump_id": dump.id, "config_version": dump.config_version})
 
 
 def _record_dump(ctx: Context, sha256: str, filename: str, size: int, key: str,
-                 aircraft_sha: str | None, token_id: int | None) -> None:
-    try:
-        with session_scope(ctx.catalog) as s:
-            dump = s.get(Dump, sha256)
-            if dump is None:
-                s.add(Dump(id=sha256, filename=filename, size_bytes=size, storage_key=key,
-                           aircraft_sha256=aircraft_sha, uploaded_by=token_id))
-            elif aircraft_sha is not None:
-                dump.aircraft_sha256 = aircraft_sha
-    except IntegrityError:
+                 aircraft, token_id: int | None) -> bool:
+    """The dump's row and its configuration version 1; False when another request won."""
+    sha = aircraft[0] if aircraft else None
+    cfg_hash = aircraft[1].config_hash() if aircraft else default_config(ctx).config_hash()
+    with session_scope(ctx.catalog) as s:
+        created = insert_ignore(s, Dump, {
+            "id": sha256, "filename": filename, "size_bytes": size, "storage_key": key,
+            "aircraft_sha256": sha, "uploaded_by": token_id, "created_at": utcnow(),
+            "config_version": 1, "state": "accepted"}, ["id"])
+        if created:
+            s.add(DumpConfig(dump_id=sha256, version=1, aircraft_sha256=sha,
+                             config_hash=cfg_hash, created_by=token_id, reason="upload"))
+    if not created:
         log.info("dump recorded concurrently", extra={"dump_id": sha256})
+    return created
 
 
 def upload_path(ctx: Context, filename: str) -> Path:
@@ -247,10 +421,14 @@ def discard_upload(path: Path) -> None:
 
 # ------------------------------------------------------------------------------ flights
 
-def _flight_out(fl: Flight, res: Result | None, job: Job | None) -> dict:
-    return {"flight_id": fl.id, "dump_id": fl.dump_id, "aircraft": fl.aircraft,
+def _flight_out(fl: Flight, res: Result | None, job: Job | None, copies: list[str]) -> dict:
+    return {"flight_id": fl.id, "source_flight_id": fl.source_flight_id,
+            "dump_id": fl.dump_id, "aircraft": fl.aircraft,
             "date": fl.utc_start.date().isoformat(), "utc_start": fl.utc_start,
-            "utc_end": fl.utc_end, "lat_deg": fl.lat_deg, "lon_deg": fl.lon_deg,
+            "utc_end": fl.utc_end, "duration_s": fl.duration_s, "complete": bool(fl.complete),
+            "lat_deg": fl.lat_deg, "lon_deg": fl.lon_deg,
+            "group_id": fl.group_id, "primary": bool(fl.is_primary),
+            "copies": [c for c in copies if c != fl.id],
             "state": job.state if job else "queued",
             "processing_version": res.processing_version if res else None,
             "config_hash": res.config_hash if res else None,
@@ -268,10 +446,18 @@ def _parse_date(text: str | None, name: str) -> dt.date | None:
         raise InvalidRequest(f"{name} must be a date YYYY-MM-DD, not {text!r}") from exc
 
 
+def page(total: int, offset: int, items: list, limit: int) -> dict:
+    """The paging fields every listing carries."""
+    nxt = offset + len(items)
+    return {"total": total, "offset": offset, "limit": limit,
+            "next_offset": nxt if nxt < total else None}
+
+
 def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None = None,
                  aircraft: str | None = None, state: str | None = None,
-                 processing_version: str | None = None, limit: int = 1000) -> list[dict]:
-    """Flights with their state and the version of their current result, filtered."""
+                 processing_version: str | None = None, limit: int = 100, offset: int = 0,
+                 copies: bool = False) -> dict:
+    """Flights (one per group, or every copy with ``copies``), filtered, one page of them."""
     d0, d1 = _parse_date(date_from, "date_from"), _parse_date(date_to, "date_to")
     if state is not None and state not in JOB_STATES:
         raise InvalidRequest(f"state must be one of {', '.join(JOB_STATES)}")
@@ -285,11 +471,30 @@ def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None
         q = q.where(Flight.aircraft == aircraft)
     if processing_version:
         q = q.where(Result.processing_version == processing_version)
+    if not copies:
+        q = q.where(Flight.is_primary == 1)
+    if state is not None:
+        latest = (select(Job.state).where(Job.dump_id == Flight.dump_id)
+                  .order_by(Job.created_at.desc()).limit(1).scalar_subquery())
+        q = q.where(latest == state)
     with session_scope(ctx.catalog) as s:
-        rows = s.execute(q.order_by(Flight.utc_start).limit(limit)).all()
+        total = s.scalar(select(func.count()).select_from(q.subquery()))
+        rows = s.execute(q.order_by(Flight.utc_start, Flight.id).offset(offset).limit(limit)
+                         ).all()
         jobs = _latest_jobs(s, {fl.dump_id for fl, _ in rows})
-    out = [_flight_out(fl, res, jobs.get(fl.dump_id)) for fl, res in rows]
-    return [f for f in out if state is None or f["state"] == state]
+        groups = copies_of(s, {fl.group_id for fl, _ in rows})
+    out = [_flight_out(fl, res, jobs.get(fl.dump_id), groups.get(fl.group_id, []))
+           for fl, res in rows]
+    return {"flights": out, **page(total, offset, out, limit)}
+
+
+def flight_info(ctx: Context, flight_id: str) -> dict:
+    """One flight (any copy) with its copies."""
+    with session_scope(ctx.catalog) as s:
+        fl = get_or_404(s, Flight, flight_id, "flight")
+        res = s.get(Result, fl.result_id) if fl.result_id is not None else None
+        job = _latest_jobs(s, {fl.dump_id}).get(fl.dump_id)
+        return _flight_out(fl, res, job, copies_of(s, {fl.group_id})[fl.group_id])
 
 
 def _latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
@@ -430,18 +635,29 @@ def _sounding_out(r: SoundingRow) -> dict:
 # ------------------------------------------------------------------------------ reprocessing
 
 def stale_dumps(ctx: Context) -> list[str]:
-    """Dumps with a flight whose result predates the current version or configuration."""
+    """Dumps needing a run: no flights recorded yet, or a flight whose result predates the
+    current version or configuration; a rejected dump only under a new processing version.
+
+    Every dump ever accepted is considered, so no dump drops out of nightly reprocessing.
+    """
     with session_scope(ctx.catalog) as s:
-        rows = s.execute(select(Flight, Result, Dump)
-                         .outerjoin(Result, Flight.result_id == Result.id)
-                         .join(Dump, Flight.dump_id == Dump.id)).all()
-    stale = set()
-    for _fl, res, dump in rows:
-        if dump.id in stale:
+        dumps = list(s.scalars(select(Dump)))
+        rows = s.execute(select(Flight.dump_id, Result)
+                         .outerjoin(Result, Flight.result_id == Result.id)).all()
+    results: dict[str, list] = {}
+    for dump_id, res in rows:
+        results.setdefault(dump_id, []).append(res)
+    stale = []
+    for dump in dumps:
+        if dump.state == "rejected":
+            if (dump.rejected or {}).get("processing_version") != PROCESSING_VERSION:
+                stale.append(dump.id)
             continue
-        if res is None or res.processing_version != PROCESSING_VERSION or \
-                res.config_hash != dump_config(ctx, dump).config_hash():
-            stale.add(dump.id)
+        cfg_hash = dump_config(ctx, dump).config_hash()
+        got = results.get(dump.id, [])
+        if not got or any(r is None or r.processing_version != PROCESSING_VERSION
+                          or r.config_hash != cfg_hash for r in got):
+            stale.append(dump.id)
     return sorted(stale)
 
 
@@ -459,12 +675,13 @@ def reprocess(ctx: Context, flight_ids: list[str] | None = None, force: bool = F
             stale = set(stale_dumps(ctx))
             dumps = [d for d in dumps if d in stale]
     else:
-        dumps = stale_dumps(ctx) if not force else _all_dumps_with_flights(ctx)
+        dumps = stale_dumps(ctx) if not force else _all_accepted_dumps(ctx)
     jobs = [ensure_job(ctx, d, kind, force=force, renew=True) for d in dumps]
     return {"dumps": dumps, "jobs": [j for j, _ in jobs],
             "new_jobs": sum(1 for _, new in jobs if new)}
 
 
-def _all_dumps_with_flights(ctx: Context) -> list[str]:
+def _all_accepted_dumps(ctx: Context) -> list[str]:
+    """Every accepted dump (with or without flights recorded)."""
     with session_scope(ctx.catalog) as s:
-        return sorted(set(s.scalars(select(Flight.dump_id))))
+        return sorted(s.scalars(select(Dump.id).where(Dump.state == "accepted")))

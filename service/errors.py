@@ -5,6 +5,11 @@
 
 from __future__ import annotations
 
+import os
+import re
+import sys
+import tempfile
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, Field
@@ -37,8 +42,8 @@ class ServiceError(Exception):
 
     def body(self) -> dict:
         return ErrorResponse(error=ErrorBody(status=self.status, code=self.code,
-                                             message=self.message,
-                                             details=self.details)).model_dump()
+                                             message=scrub_paths(self.message),
+                                             details=scrub_paths(self.details))).model_dump()
 
 
 class Unauthorized(ServiceError):
@@ -80,3 +85,28 @@ class InvalidRequest(ServiceError):
 
 class Conflict(ServiceError):
     status, code = 409, "conflict"
+
+
+#: First components of absolute paths on a server (FHS, and where this process runs); an
+#: absolute path under any other (an API path such as /api/v1/...) is left alone.
+_ROOTS = {"tmp", "var", "home", "root", "srv", "opt", "usr", "etc", "mnt", "media", "data",
+          "run", "proc", "dev", "private", "Users", "work",
+          *(Path(p).parts[1] for p in (os.getcwd(), tempfile.gettempdir(), sys.prefix)
+            if len(Path(p).parts) > 1)}
+_PART = r"[^\s'\"`:;,()<>\[\]{}/]+"
+_ABS_PATH = re.compile(rf"(?<![\w.:/])/(?:{'|'.join(map(re.escape, sorted(_ROOTS)))})"
+                       rf"(?:/{_PART})*/({_PART})?")
+
+
+def scrub_paths(value: Any) -> Any:
+    """``value`` with every absolute path cut to its last component (no server paths leak).
+
+    Strings, and the strings inside lists and dicts, are rewritten; other values pass.
+    """
+    if isinstance(value, str):
+        return _ABS_PATH.sub(lambda m: m.group(1) or ".", value)
+    if isinstance(value, dict):
+        return {k: scrub_paths(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [scrub_paths(v) for v in value]
+    return value

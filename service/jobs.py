@@ -34,10 +34,12 @@ from processing.ingest.drive import open_input
 from processing.ingest.flights import DECODER_VERSION, Flight, IngestResult, ingest
 from processing.pipeline import process
 from processing.provenance import PROCESSING_VERSION, file_sha256
-from service.app_logic import Context, dump_config, match, send_job
+from service.app_logic import Context, config_for, match, send_job
 from service.catalog.db import session_scope
 from service.catalog.models import Dump, Job, NightlyRun, Result, SoundingMatch, SoundingRow, utcnow
 from service.catalog.models import Flight as FlightRow
+from service.errors import scrub_paths
+from service.identity import flight_key, link_copies
 from service.storage import ingest_cache_key, result_key
 
 log = logging.getLogger(__name__)
@@ -99,11 +101,15 @@ def _owned(c: Claim):
     return (Job.id == c.job_id) & (Job.worker == c.owner) & (Job.state == "running")
 
 
-def set_progress(ctx: Context, c: Claim, fraction: float, stage: str) -> None:
+def set_progress(ctx: Context, c: Claim, fraction: float, stage: str,
+                 stages: dict | None = None) -> None:
+    """The job's overall fraction and stage (and, when given, each stage's fraction)."""
+    values = {"progress": min(max(float(fraction), 0.0), 1.0), "stage": stage[:100],
+              "heartbeat_at": utcnow()}
+    if stages is not None:
+        values["stages"] = dict(stages)
     with session_scope(ctx.catalog) as s:
-        n = s.execute(update(Job).where(_owned(c)).values(
-            progress=min(max(float(fraction), 0.0), 1.0), stage=stage[:100],
-            heartbeat_at=utcnow())).rowcount
+        n = s.execute(update(Job).where(_owned(c)).values(**values)).rowcount
     if n != 1:
         raise LostClaim(c.job_id)
 
@@ -111,7 +117,8 @@ def set_progress(ctx: Context, c: Claim, fraction: float, stage: str) -> None:
 def fail(ctx: Context, c: Claim, code: str, status: int, message: str,
          details=None) -> None:
     """Record a failed job with an error in the API's error schema."""
-    error = {"status": status, "code": code, "message": message, "details": details}
+    error = {"status": status, "code": code, "message": scrub_paths(message),
+             "details": scrub_paths(details)}
     with session_scope(ctx.catalog) as s:
         s.execute(update(Job).where(_owned(c)).values(
             state="failed", error=error, finished_at=utcnow(), stage="failed"))
@@ -225,23 +232,47 @@ def drive_listing(path: Path) -> dict | None:
 
 # ------------------------------------------------------------------------------ running
 
-def record_flights(ctx: Context, dump: Dump, cfg, result: IngestResult) -> None:
-    """Catalog rows for the flights found (times, aircraft, where they flew)."""
+def record_flights(ctx: Context, dump: Dump, cfg, result: IngestResult) -> dict[str, str]:
+    """Catalog rows for the dump's flights, linked to overlapping copies; source id -> key.
+
+    A flight already recorded for this dump keeps its key (see ``service.identity``).
+    """
+    keys = {}
+    truncated = _truncated_flights(result)
     with session_scope(ctx.catalog) as s:
         for fl in result.flights:
             r = fl.report
-            row = s.get(FlightRow, fl.flight_id) or FlightRow(id=fl.flight_id)
-            row.dump_id, row.aircraft = dump.id, cfg.name
+            row = s.scalar(select(FlightRow).where(FlightRow.dump_id == dump.id,
+                                                   FlightRow.source_flight_id == fl.flight_id))
+            if row is None:
+                key = flight_key(cfg.name, fl.flight_id, dump.id)
+                row = FlightRow(id=key, dump_id=dump.id, source_flight_id=fl.flight_id,
+                                aircraft=cfg.name, group_id=key, is_primary=1)
+                s.add(row)
             row.utc_start = dt.datetime.fromisoformat(r["utc_start"])
             row.utc_end = dt.datetime.fromisoformat(r["utc_end"])
+            row.duration_s = float(r.get("duration_s") or 0.0)
+            row.complete = int(fl.flight_id not in truncated)
             g = fl.streams.get("gps1")
             if g is not None and len(g):
                 row.lat_deg = float(np.nanmedian(g["lat_deg"]))
                 row.lon_deg = float(np.nanmedian(g["lon_deg"]))
-            s.merge(row)
+            s.flush()
+            copies = link_copies(s, row)
+            if copies:
+                log.info("flight overlaps other copies", extra={"flight_id": row.id,
+                                                                "copies": copies})
+            keys[fl.flight_id] = row.id
+    return keys
 
 
-def soundings_for(ctx: Context, flight_ids: list[str]) -> list:
+def _truncated_flights(result: IngestResult) -> set[str]:
+    """Source ids of flights with a file the reader found cut short."""
+    return {f.get("flight_id") for f in result.report.get("files", [])
+            if (f.get("reader_notes") or {}).get("truncated_bytes")}
+
+
+def soundings_for(ctx: Context, flight_ids) -> list:
     """Soundings near these flights (matched now against every stored sounding)."""
     from processing.soundings import read_sounding
 
@@ -287,19 +318,24 @@ class Published:
     documents: list[str]
 
 
-def publish(ctx: Context, c: Claim, job: Job, outputs) -> list[Published]:
-    """Put every flight's folder in storage under this attempt's own key."""
+def publish(ctx: Context, c: Claim, job: Job, outputs, keys: dict[str, str]
+            ) -> list[Published]:
+    """Put every flight's folder in storage under this attempt's own key.
+
+    ``keys`` maps the chain's flight ids to catalog keys.
+    """
     done = []
     for out in outputs:
-        key = result_key(PROCESSING_VERSION, job.config_hash, out.flight_id,
-                         f"{job.id}-a{c.attempt}")
+        fid = keys[out.flight_id]
+        key = result_key(PROCESSING_VERSION, job.config_hash, fid, f"{job.id}-a{c.attempt}")
         docs = sorted(p.stem for p in out.folder.glob("*.json"))
         ctx.storage.publish_dir(out.folder, key)
-        done.append(Published(out.flight_id, key, list(out.products), docs))
+        done.append(Published(fid, key, list(out.products), docs))
     return done
 
 
-def switch(ctx: Context, c: Claim, job: Job, published: list[Published]) -> None:
+def switch(ctx: Context, c: Claim, job: Job, published: list[Published],
+           stages: dict | None = None) -> None:
     """One transaction: result rows, flights pointed at them, the job succeeded."""
     now = utcnow()
     with session_scope(ctx.catalog) as s:
@@ -319,6 +355,8 @@ def switch(ctx: Context, c: Claim, job: Job, published: list[Published]) -> None
             fl.result_id = res.id
         owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
         owned.finished_at, owned.flights = now, [o.flight_id for o in published]
+        if stages is not None:
+            owned.stages = {**stages, "publishing": 1.0}
 
 
 def remove_leftovers(ctx: Context, c: Claim, job: Job, flight_ids: list[str]) -> None:
@@ -341,48 +379,134 @@ def execute(ctx: Context, c: Claim) -> None:
                 state="succeeded", progress=1.0, stage="already current", flights=done,
                 finished_at=utcnow()))
         return
-    cfg = dump_config(ctx, dump)
+    cfg = config_for(ctx, job.aircraft_sha256)
     scratch = ctx.settings.work_dir / "jobs" / f"{job.id}-a{c.attempt}"
     for old in scratch.parent.glob(f"{job.id}-a*"):
         shutil.rmtree(old, ignore_errors=True)
     scratch.mkdir(parents=True)
+    stages = Stages(ctx, c)
     try:
         local = ctx.storage.fetch(dump.storage_key, scratch / "dump" / dump.filename)
-        set_progress(ctx, c, 0.01, "ingest")
+        stages.update(0.01, "ingest", 0.0)
         try:
             ingested = ingest_with_cache(ctx, local, dump.id, cfg, scratch)
         except BadInput as exc:
-            fail(ctx, c, "bad_input", 422, str(exc), {"contents": drive_listing(local)})
+            reject(ctx, c, dump, str(exc), {"contents": drive_listing(local)})
             return
-        record_flights(ctx, dump, cfg, ingested)
-        soundings = soundings_for(ctx, [f.flight_id for f in ingested.flights])
-        progress = _progress(ctx, c)
+        stages.update(0.04, "ingest", 1.0)
+        keys = record_flights(ctx, dump, cfg, ingested)
+        soundings = soundings_for(ctx, keys.values())
         outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
-                          progress=progress, ingested=ingested)
+                          progress=stages.callback(0.05, 0.90), ingested=ingested)
         if ctx.settings.diagnose:
-            set_progress(ctx, c, 0.9, "diagnosis")
-            diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
-        set_progress(ctx, c, 0.99, "publishing")
-        published = publish(ctx, c, job, outputs)
-        switch(ctx, c, job, published)
-        remove_leftovers(ctx, c, job, [o.flight_id for o in outputs])
+            stages.update(0.9, "diagnosis", 0.0, force=True)
+            diagnose_or_record(ctx, c, stages, ingested, outputs, cfg)
+        stages.update(0.99, "publishing", 0.0, force=True)
+        published = publish(ctx, c, job, outputs, keys)
+        switch(ctx, c, job, published, stages.done)
+        remove_leftovers(ctx, c, job, [p.flight_id for p in published])
+        if dump.state == "rejected":
+            _accept_again(ctx, dump)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _progress(ctx: Context, c: Claim):
-    """The pipeline's progress callback: 5 %..98 % of the job, written at most twice a second."""
-    last = {"t": 0.0, "stage": None}
+DIAGNOSIS_FAULTS = (BadInput, ArithmeticError, ValueError, np.linalg.LinAlgError,
+                    RuntimeError, KeyError, IndexError)
 
-    def callback(fraction: float, stage: str) -> None:
+
+def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs, cfg
+                       ) -> None:
+    """Run the closed loop; a failure of it marks the diagnosis failed, not the products."""
+    try:
+        diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
+    except DIAGNOSIS_FAULTS as exc:
+        why = scrub_paths(f"{type(exc).__name__}: {exc}")
+        log.warning("diagnosis failed; products kept", extra={"job_id": c.job_id,
+                                                              "error": why})
+        stages.failed["diagnosis"] = why
+        return
+    stages.update(0.98, "diagnosis", 1.0, force=True)
+
+
+class Stages:
+    """A job's progress: the overall fraction, the running stage, each stage's fraction.
+
+    Written to the catalog at every change of stage and at most twice a second otherwise.
+    """
+
+    def __init__(self, ctx: Context, c: Claim):
+        self.ctx, self.claim = ctx, c
+        self.fractions: dict[str, float] = {}
+        self.failed: dict[str, str] = {}
+        self._last = {"t": 0.0, "stage": None}
+
+    def update(self, overall: float, stage: str, fraction: float, force: bool = False) -> None:
+        for name in self.fractions:
+            if name != stage:
+                self.fractions[name] = 1.0
+        self.fractions[stage] = round(float(fraction), 3)
         now = time.monotonic()
-        if stage != last["stage"] or now - last["t"] > 0.5:
-            set_progress(ctx, c, 0.05 + 0.93 * fraction, stage)
-            last.update(t=now, stage=stage)
-        if ctx.settings.job_pause_s:
-            time.sleep(ctx.settings.job_pause_s)
+        if force or stage != self._last["stage"] or now - self._last["t"] > 0.5:
+            set_progress(self.ctx, self.claim, overall, stage, self.done)
+            self._last.update(t=now, stage=stage)
 
-    return callback
+    @property
+    def done(self) -> dict:
+        """Each stage's fraction, or "failed: <why>" for a stage that failed."""
+        return {**self.fractions, **{k: f"failed: {v}" for k, v in self.failed.items()}}
+
+    def callback(self, lo: float, hi: float):
+        """The pipeline's progress callback, mapped onto ``lo..hi`` of the job.
+
+        The pipeline reports the fraction of one flight's chain (``(k + f) / n`` for stage
+        ``k`` of ``n``, ``f`` that stage's own fraction), so ``f`` is the remainder.
+        """
+        names = _stage_names()
+        pause = self.ctx.settings.job_pause_s
+
+        def cb(fraction: float, stage: str) -> None:
+            within = 1.0 if stage not in names else (fraction * len(names)) % 1.0
+            self.update(lo + (hi - lo) * fraction, stage, within)
+            if pause:
+                time.sleep(pause)
+
+        return cb
+
+
+def _stage_names() -> list[str]:
+    from processing.pipeline import default_stages
+
+    return [n for n, _ in default_stages()]
+
+
+def reject(ctx: Context, c: Claim, dump: Dump, reason: str, details: dict) -> None:
+    """Fail the job (the dump is at fault) and move the dump out of the store, flagged.
+
+    A rejected dump stays in the catalog with the reason and is tried again only under a
+    new processing version.
+    """
+    fail(ctx, c, "bad_input", 422, reason, details)
+    target = dump.storage_key
+    if target.startswith("dumps/"):
+        target = "rejected/" + target.split("/", 1)[1]
+        ctx.storage.move(dump.storage_key, target)
+    with session_scope(ctx.catalog) as s:
+        row = s.get(Dump, dump.id)
+        row.state, row.storage_key = "rejected", target
+        row.rejected = {"reason": scrub_paths(reason), "job_id": c.job_id,
+                        "processing_version": PROCESSING_VERSION,
+                        "at": utcnow().isoformat()}
+    log.warning("dump rejected", extra={"dump_id": dump.id, "reason": scrub_paths(reason)})
+
+
+def _accept_again(ctx: Context, dump: Dump) -> None:
+    """A rejected dump that a newer version could read goes back into the store."""
+    target = "dumps/" + dump.storage_key.split("/", 1)[1]
+    ctx.storage.move(dump.storage_key, target)
+    with session_scope(ctx.catalog) as s:
+        row = s.get(Dump, dump.id)
+        row.state, row.storage_key, row.rejected = "accepted", target, None
 
 
 def run_job(ctx: Context, job_id: str) -> str:

@@ -85,6 +85,15 @@ class Storage:
         self.fs.get(self.path(key), str(dest), recursive=True)
         return dest
 
+    def move(self, src: str, dst: str) -> None:
+        """Move a stored file or folder to another key."""
+        source, target = self.path(src), self.path(dst)
+        if self.local:
+            Path(target).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(source, target)
+        else:
+            self.fs.mv(source, target, recursive=True)
+
     def remove(self, key: str) -> None:
         if self.fs.exists(self.path(key)):
             self.fs.rm(self.path(key), recursive=True)

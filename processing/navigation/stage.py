@@ -58,6 +58,12 @@ def _filter2(state, pass1: Filter1Result):
     return res, None
 
 
+def _done(state, fraction: float) -> None:
+    """Tell the pipeline how far through navigation the flight is (for job progress)."""
+    if getattr(state, "stage_progress", None) is not None:
+        state.stage_progress(fraction)
+
+
 def run_navigation(state, options: Filter1Options | None = None,
                    use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
@@ -74,7 +80,9 @@ def run_navigation(state, options: Filter1Options | None = None,
     final = None
     if fixes is None and use_filter2:
         pass1 = run_filter1(inputs, cfg, None, opts)
+        _done(state, 0.3)
         f2, why = _filter2(state, pass1)
+        _done(state, 0.5)
         if f2 is None:
             notes["filter2"] = why
             final = pass1
@@ -95,6 +103,7 @@ def run_navigation(state, options: Filter1Options | None = None,
         notes["filter2"] = "not requested"
     if final is None:
         final = run_filter1(inputs, cfg, fixes, opts)
+    _done(state, 0.8)
     smoothed = smooth(final)
     return final, smoothed, notes
 

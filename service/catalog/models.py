@@ -76,6 +76,26 @@ class Dump(Base):
         ForeignKey("aircraft_configs.sha256"), nullable=True)
     uploaded_by: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    #: the configuration version in force (``dump_configs``); changed only by an admin
+    config_version: Mapped[int] = mapped_column(Integer, default=1, server_default="1")
+    #: "accepted", or "rejected" when the chain found it unreadable (moved out of the store)
+    state: Mapped[str] = mapped_column(String(12), default="accepted",
+                                       server_default="accepted", index=True)
+    rejected: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+
+
+class DumpConfig(Base):
+    """One configuration version of a dump: version 1 at upload, later ones by an admin."""
+
+    __tablename__ = "dump_configs"
+    dump_id: Mapped[str] = mapped_column(ForeignKey("dumps.id"), primary_key=True)
+    version: Mapped[int] = mapped_column(Integer, primary_key=True)
+    aircraft_sha256: Mapped[str | None] = mapped_column(
+        ForeignKey("aircraft_configs.sha256"), nullable=True)
+    config_hash: Mapped[str] = mapped_column(String(64))
+    created_by: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    reason: Mapped[str] = mapped_column(String(500), default="")
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
 class Job(Base):
@@ -91,7 +111,13 @@ class Job(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     processing_version: Mapped[str] = mapped_column(String(40))
     config_hash: Mapped[str] = mapped_column(String(64))
-    job_key: Mapped[str] = mapped_column(String(200), index=True)
+    #: unique: a second insert of the same key is a no-op (see ``app_logic.ensure_job``)
+    job_key: Mapped[str] = mapped_column(String(200), unique=True)
+    #: the configuration this job runs with (a later admin change does not affect it)
+    aircraft_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    config_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: per-stage progress: {stage: fraction done}
+    stages: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     force: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     flights: Mapped[list | None] = mapped_column(JSON, nullable=True)
@@ -104,11 +130,22 @@ class Job(Base):
 
 
 class Flight(Base):
-    """A flight found in a dump; ``result_id`` points at the result readers see."""
+    """One copy of a flight, as one dump holds it; ``result_id`` points at what readers see.
+
+    The key is the aircraft, the UTC start second and the dump (``flight_key``): two dumps
+    never share a row. Copies of the same flight in several dumps (overlapping in time, same
+    aircraft) share a ``group_id``; the longest complete copy is the group's ``primary``.
+    """
 
     __tablename__ = "flights"
-    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    id: Mapped[str] = mapped_column(String(120), primary_key=True)
     dump_id: Mapped[str] = mapped_column(ForeignKey("dumps.id"), index=True)
+    #: the chain's own flight id (UTC start, e.g. 20260430T020000Z), unique within a dump
+    source_flight_id: Mapped[str] = mapped_column(String(40))
+    group_id: Mapped[str] = mapped_column(String(120), index=True)
+    is_primary: Mapped[int] = mapped_column(Integer, default=1)
+    duration_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    complete: Mapped[int] = mapped_column(Integer, default=1)
     aircraft: Mapped[str] = mapped_column(String(200))
     utc_start: Mapped[dt.datetime] = mapped_column(index=True)
     utc_end: Mapped[dt.datetime]
@@ -116,6 +153,8 @@ class Flight(Base):
     lon_deg: Mapped[float | None] = mapped_column(Float, nullable=True)
     result_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    __table_args__ = (Index("ix_flights_dump_source", "dump_id", "source_flight_id",
+                            unique=True),)
 
 
 class Result(Base):
@@ -123,7 +162,7 @@ class Result(Base):
 
     __tablename__ = "results"
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    flight_id: Mapped[str] = mapped_column(String(40), index=True)
+    flight_id: Mapped[str] = mapped_column(String(120), index=True)
     job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id"))
     dump_id: Mapped[str] = mapped_column(String(64))
     processing_version: Mapped[str] = mapped_column(String(40))

@@ -53,7 +53,8 @@ def api(tmp_path_factory):
         s.add(Result(id=1, flight_id=FID, job_id="job", dump_id="d" * 64,
                      processing_version=PROCESSING_VERSION, config_hash="c" * 64,
                      storage_key=key, products=["wind", "navigation"], documents=[]))
-        s.add(Flight(id=FID, dump_id="d" * 64, aircraft="test", utc_start=utcnow(),
+        s.add(Flight(id=FID, dump_id="d" * 64, source_flight_id=FID, group_id=FID,
+                     aircraft="test", utc_start=utcnow(),
                      utc_end=utcnow(), result_id=1))
     return api
 
@@ -101,12 +102,26 @@ def test_heading_is_averaged_as_a_vector(api):
 def test_bad_parameters_are_422(api):
     h = api.headers("reader")
     for params in ({"rate": 7}, {"format": "xml"}, {"vars": "nonsense"},
-                   {"start": T0 + 5, "end": T0}):
+                   {"start": T0 + 5, "end": T0}, {"start": "nan"}, {"start": "-inf", "end": "inf"},
+                   {"end": "1e300"}, {"start": -5}, {"start": "yesterday"},
+                   {"start": "2030-13-40T00:00:00Z"}):
         r = api.client.get(f"/api/v1/flights/{FID}/wind", params=params, headers=h)
         assert r.status_code == 422, params
         assert r.json()["error"]["message"]
     r = api.client.get("/api/v1/flights/nope/wind", headers=h)
     assert r.status_code == 404 and "nope" in r.json()["error"]["message"]
+
+
+def test_times_as_iso_8601_utc_equal_gps_seconds(api):
+    """UTC is GPS time minus the 18 leap seconds since the GPS epoch (1980-01-06)."""
+    import datetime as dt
+
+    utc = dt.datetime(1980, 1, 6, tzinfo=dt.UTC) + dt.timedelta(seconds=T0 + 10 - 18)
+    iso = utc.isoformat()
+    a = get(api, "wind", start=T0 + 10, end=T0 + 20).json()
+    b = get(api, "wind", start=iso.replace("+00:00", "Z"), end=T0 + 20).json()
+    assert a["columns"]["gps_time_s"][0] == T0 + 10
+    assert a == b
 
 
 def test_block_average_keeps_nan_blocks_and_uses_finite_values():
