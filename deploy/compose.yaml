@@ -39,7 +39,7 @@ services:
     depends_on: {postgres: {condition: service_healthy}}
   api:
     <<: *flightmet
-    command: ["uvicorn", "--factory", "service.api:create_app", "--host", "0.0.0.0",
+    command: ["python", "-m", "service.serve", "--host", "0.0.0.0",
               "--port", "8000", "--workers", "2"]
     ports: ["8000:8000"]
   worker:

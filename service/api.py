@@ -229,6 +229,7 @@ def create_app(settings: Settings | None = None, ctx: app_logic.Context | None =
                ) -> FastAPI:
     """The FastAPI application over ``settings`` (default: the environment)."""
     settings = settings or get_settings()
+    settings.use_tmp_dir()
     ctx = ctx or app_logic.Context(settings)
     app = FastAPI(title="flightmet", version=PROCESSING_VERSION,
                   description="Upload AIMMS-20-class thumb-drive dumps; query wind, "
@@ -440,8 +441,8 @@ End = Annotated[str | None, Query(
 Limit = Annotated[int, Query(ge=1, le=1000, description="items per page")]
 Offset = Annotated[int, Query(ge=0, le=2**31, description="items to skip")]
 TOML_DOC = {"requestBody": {"required": True, "content": {
-    "application/toml": {"schema": {"type": "string"}},
-    "text/plain": {"schema": {"type": "string"}}}}}
+    "text/plain": {"schema": {"type": "string", "description": "aircraft.toml (any "
+                                                              "content type is read)"}}}}}
 SMALL_BODY_BYTES = 1024 * 1024
 
 

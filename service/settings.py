@@ -108,9 +108,21 @@ class Settings(BaseSettings):
         """Local scratch space (uploads in flight, unpacking, processing before publish)."""
         return self.data_dir / "work"
 
+    @property
+    def tmp_dir(self) -> Path:
+        """Where archives are unpacked and temporary files go: inside the data folder."""
+        return self.work_dir / "tmp"
+
+    def use_tmp_dir(self) -> None:
+        """Make this process's temporary files (``tempfile``) go to ``tmp_dir``."""
+        import tempfile
+
+        self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        tempfile.tempdir = str(self.tmp_dir)
+
     def child_env(self) -> dict[str, str]:
         """These settings as environment variables, for processes this one starts."""
-        out = {}
+        out = {"TMPDIR": str(self.tmp_dir)}
         for name, value in self.model_dump(exclude_none=True).items():
             out[f"FLIGHTMET_{name.upper()}"] = str(value)
         return out

@@ -52,8 +52,8 @@ def commands(settings: Settings) -> dict[str, list[str]]:
     """The command line of each process ``up`` runs."""
     py = sys.executable
     return {
-        "api": [py, "-m", "uvicorn", "--factory", "service.api:create_app", "--host",
-                settings.host, "--port", str(settings.port), "--log-level", "warning"],
+        "api": [py, "-m", "service.serve", "--host", settings.host, "--port",
+                str(settings.port), "--log-level", "warning"],
         "worker": [py, "-m", "celery", "-A", "workers.celery_app", "worker", "-Q",
                    settings.queue, "--concurrency", str(settings.worker_concurrency),
                    "--loglevel", settings.log_level, "-n", f"flightmet-{os.getpid()}@%h"],

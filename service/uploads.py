@@ -13,6 +13,7 @@ from pathlib import Path
 
 from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect, Request
 
 from service.errors import InvalidRequest, TooLarge, Unsupported
@@ -134,10 +135,11 @@ async def receive(request: Request, make_path, limit: int, file_field: str = "fi
             total += len(chunk)
             if total > limit + FRAMING_BYTES:
                 raise UploadTooLarge(limit)
-            parser.write(chunk)
-        parser.finalize()
+            # Writing (and the fsync at the end of the file part) runs off the event loop.
+            await run_in_threadpool(parser.write, chunk)
+        await run_in_threadpool(parser.finalize)
     except UploadTooLarge as exc:
-        collector.discard()
+        await run_in_threadpool(collector.discard)
         raise TooLarge(f"the upload went past the limit of {limit} bytes while it was "
                        "received", details={"limit_bytes": limit}) from exc
     except MultipartParseError as exc:

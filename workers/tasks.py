@@ -13,6 +13,7 @@ _ctx: Context | None = None
 def context() -> Context:
     global _ctx
     if _ctx is None:
+        settings.use_tmp_dir()
         _ctx = Context(settings)
     return _ctx
 

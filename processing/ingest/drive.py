@@ -9,6 +9,7 @@ table (``MMDDhhmm.TXT``), or something the DIO did not write, which is listed as
 
 from __future__ import annotations
 
+import lzma
 import re
 import stat
 import tarfile
@@ -81,6 +82,10 @@ class DriveContents:
             self.workdir = None
 
 
+#: Longest member name component and path (FAT/exFAT and Linux both stop at 255 bytes).
+MAX_NAME_BYTES, MAX_PATH_BYTES = 255, 1024
+
+
 def _check_member_name(archive: str, name: str) -> str:
     """A safe relative POSIX path for an archive member, or InputError."""
     if "\x00" in name:
@@ -91,6 +96,11 @@ def _check_member_name(archive: str, name: str) -> str:
     parts = PurePosixPath(posix).parts
     if ".." in parts:
         raise InputError(f"{archive}: member {name!r} climbs out of the archive ('..')")
+    if any(len(p.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES for p in parts) or \
+            len(posix.encode("utf-8", "surrogateescape")) > MAX_PATH_BYTES:
+        raise InputError(f"{archive}: member {name[:80]!r}... has a name too long for a "
+                         f"drive (over {MAX_NAME_BYTES} bytes a component or "
+                         f"{MAX_PATH_BYTES} in all)")
     return str(PurePosixPath(*[p for p in parts if p not in ("", ".")])) if parts else ""
 
 
@@ -137,6 +147,8 @@ def unpack_zip(path: Path, dest: Path, limits: ArchiveLimits) -> None:
         infos = zf.infolist()
         sizes = []
         for info in infos:
+            if not info.filename:
+                raise InputError(f"{path.name}: a member has an empty name")
             mode = info.external_attr >> 16
             if stat.S_ISLNK(mode):
                 raise InputError(f"{path.name}: member {info.filename!r} is a symbolic link")
@@ -157,16 +169,20 @@ def unpack_zip(path: Path, dest: Path, limits: ArchiveLimits) -> None:
                     from exc
 
 
+#: What reading a corrupt tar raises (its gzip, bzip2 or xz layer included).
+TAR_READ_ERRORS = (tarfile.TarError, EOFError, OSError, zlib.error, lzma.LZMAError)
+
+
 def unpack_tar(path: Path, dest: Path, limits: ArchiveLimits) -> None:
     """Validate then unpack a tar (optionally compressed) archive into ``dest``."""
     try:
         tf = tarfile.open(path, "r:*")
-    except (tarfile.TarError, OSError, EOFError) as exc:
+    except TAR_READ_ERRORS as exc:
         raise InputError(f"{path.name}: not a readable tar archive ({exc})") from exc
     with tf:
         try:
             members = tf.getmembers()
-        except (tarfile.TarError, EOFError, OSError) as exc:
+        except TAR_READ_ERRORS as exc:
             raise InputError(f"{path.name}: tar archive is corrupt or truncated ({exc})") \
                 from exc
         sizes = []
@@ -195,7 +211,7 @@ def unpack_tar(path: Path, dest: Path, limits: ArchiveLimits) -> None:
                 continue
             try:
                 _copy_limited(src, target, m.size, path.name, m.name)
-            except (tarfile.TarError, EOFError, OSError) as exc:
+            except TAR_READ_ERRORS as exc:
                 raise InputError(f"{path.name}: member {m.name!r} is corrupt ({exc})") from exc
 
 
@@ -222,7 +238,7 @@ def _sniff_archive(path: Path) -> str | None:
     try:
         if tarfile.is_tarfile(path):
             return "tar"
-    except (OSError, tarfile.TarError):
+    except TAR_READ_ERRORS:
         return None
     return None
 

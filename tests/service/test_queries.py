@@ -38,13 +38,18 @@ def navigation_table() -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
-    api = make_inproc(tmp_path_factory.mktemp("queries"))
+    return store_result(make_inproc(tmp_path_factory.mktemp("queries")),
+                        {"wind": wind_table(), "navigation": navigation_table()})
+
+
+def store_result(api, products: dict[str, pd.DataFrame]):
+    """A processed flight ``FID`` in the catalog whose result holds ``products``."""
     key = f"results/{PROCESSING_VERSION}/cfg/2030-01-10/{FID}/job-a1"
     folder = api.settings.data_dir / "store" / key
     meta = {"processing_version": PROCESSING_VERSION, "config_hash": "c" * 64,
             "dump_hash": "d" * 64}
-    write_product(with_time_columns(wind_table()), folder / "wind.parquet", meta)
-    write_product(with_time_columns(navigation_table()), folder / "navigation.parquet", meta)
+    for name, table in products.items():
+        write_product(with_time_columns(table), folder / f"{name}.parquet", meta)
     with session_scope(api.settings.catalog) as s:
         s.add(Dump(id="d" * 64, filename="x.BLF", size_bytes=1, storage_key="dumps/x"))
         s.add(Job(id="job", dump_id="d" * 64, processing_version=PROCESSING_VERSION,
@@ -52,10 +57,9 @@ def api(tmp_path_factory):
         s.flush()
         s.add(Result(id=1, flight_id=FID, job_id="job", dump_id="d" * 64,
                      processing_version=PROCESSING_VERSION, config_hash="c" * 64,
-                     storage_key=key, products=["wind", "navigation"], documents=[]))
+                     storage_key=key, products=list(products), documents=[]))
         s.add(Flight(id=FID, dump_id="d" * 64, source_flight_id=FID, group_id=FID,
-                     aircraft="test", utc_start=utcnow(),
-                     utc_end=utcnow(), result_id=1))
+                     aircraft="test", utc_start=utcnow(), utc_end=utcnow(), result_id=1))
     return api
 
 

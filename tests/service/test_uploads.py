@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import socket
 import tarfile
 import zipfile
@@ -167,3 +168,25 @@ def test_oversized_streamed_body_is_413_and_nothing_is_kept(live):
     assert not uploads.exists() or not any(uploads.iterdir())
     with session_scope(live.settings.catalog) as s:
         assert s.scalar(select(func.count()).select_from(Dump)) == 0
+
+
+def raw_request(live, head: bytes) -> str:
+    with socket.create_connection((live.settings.host, live.settings.port), timeout=10) as s:
+        s.sendall(head)
+        reply = b""
+        while chunk := s.recv(65536):
+            reply += chunk
+    return reply.decode("utf-8", "replace")
+
+
+@pytest.mark.parametrize("header", [b"Content-Length: abc", b"Content-Length: -1",
+                                    b"Content-Length: 1, 2", b"Transfer-Encoding: bogus",
+                                    b"Bad Header Without Colon", b"X-\x01: control"])
+def test_malformed_headers_are_400_in_the_error_schema(live, header):
+    reply = raw_request(live, b"POST /api/v1/uploads HTTP/1.1\r\nHost: x\r\n" + header +
+                        b"\r\n\r\n")
+    status, _, rest = reply.partition("\r\n")
+    assert status.startswith("HTTP/1.1 4"), reply
+    body = rest.split("\r\n\r\n", 1)[1]
+    err = json.loads(body)["error"]
+    assert err["status"] == int(status.split()[1]) and err["code"] and err["message"]
