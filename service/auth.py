@@ -47,3 +47,24 @@ def authorise(catalog_url: str, header: str | None, needed: str) -> Token:
     if rank(row.role) < rank(needed):
         raise Forbidden(f"this endpoint needs the role '{needed}'; the token has '{row.role}'")
     return row
+
+
+def list_tokens(catalog_url: str) -> list[dict]:
+    """Every token's id, role, name and dates (never the token itself)."""
+    with session_scope(catalog_url) as s:
+        return [{"id": t.id, "role": t.role, "name": t.name, "created_at": t.created_at,
+                 "revoked_at": t.revoked_at} for t in s.scalars(select(Token).order_by(Token.id))]
+
+
+def revoke_token(catalog_url: str, token_id: int) -> dict:
+    """Revoke a token by its id; it answers 401 from then on."""
+    from service.catalog.models import utcnow
+    from service.errors import NotFound
+
+    with session_scope(catalog_url) as s:
+        row = s.get(Token, token_id)
+        if row is None:
+            raise NotFound(f"no token with id {token_id}")
+        if row.revoked_at is None:
+            row.revoked_at = utcnow()
+        return {"id": row.id, "role": row.role, "name": row.name, "revoked_at": row.revoked_at}

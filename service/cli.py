@@ -135,13 +135,41 @@ def cmd_up(args) -> int:
     return run(_settings(args), sample=not args.no_sample)
 
 
+def _existing_catalog(args) -> str:
+    """The catalog URL of an existing installation, or ServiceError saying why not."""
+    from service.catalog.db import CatalogUnavailable, require_catalog
+    from service.errors import ServiceError
+
+    url = _settings(args).catalog
+    try:
+        require_catalog(url)
+    except CatalogUnavailable as exc:
+        raise ServiceError(str(exc)) from exc
+    return url
+
+
 def cmd_token_create(args) -> int:
     from service.auth import create_token
-    from service.catalog.db import migrate
 
-    settings = _settings(args)
-    migrate(settings.catalog)
-    print(create_token(settings.catalog, args.role, args.name))
+    print(create_token(_existing_catalog(args), args.role, args.name))
+    return 0
+
+
+def cmd_token_list(args) -> int:
+    from service.auth import list_tokens
+
+    for t in list_tokens(_existing_catalog(args)):
+        state = f"revoked {t['revoked_at']:%Y-%m-%d %H:%M}" if t["revoked_at"] else "active"
+        print(f"{t['id']:>5}  {t['role']:<8}  {state:<24}  {t['created_at']:%Y-%m-%d}  "
+              f"{t['name']}")
+    return 0
+
+
+def cmd_token_revoke(args) -> int:
+    from service.auth import revoke_token
+
+    t = revoke_token(_existing_catalog(args), args.id)
+    print(f"token {t['id']} ({t['role']}, {t['name'] or 'no name'}) revoked")
     return 0
 
 
@@ -177,6 +205,13 @@ def _add_service_commands(sub) -> None:
     tc.add_argument("--name", default="", help="who or what the token is for")
     tc.add_argument("--data", help="data folder of an embedded installation")
     tc.set_defaults(func=cmd_token_create)
+    tl = tsub.add_parser("list", help="list tokens (id, role, state, name)")
+    tl.add_argument("--data", help="data folder of an embedded installation")
+    tl.set_defaults(func=cmd_token_list)
+    tr = tsub.add_parser("revoke", help="revoke a token by its id (see token list)")
+    tr.add_argument("id", type=int)
+    tr.add_argument("--data", help="data folder of an embedded installation")
+    tr.set_defaults(func=cmd_token_revoke)
 
     m = sub.add_parser("migrate", help="bring the catalog database to the newest schema")
     m.add_argument("--revision", default="head")

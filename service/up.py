@@ -3,7 +3,7 @@
 The catalog is SQLite, storage a local folder and the broker kombu's SQLAlchemy transport
 on SQLite, all under ``--data``. On the first start an admin token is printed and a sample
 simulated flight is uploaded, so a new user sees results at once. The three processes are
-supervised: when one stops, the others are stopped too.
+supervised: one that exits is started again (``Supervisor``) and the others keep running.
 """
 
 from __future__ import annotations
@@ -61,12 +61,6 @@ def commands(settings: Settings) -> dict[str, list[str]]:
                  settings.log_level, "--schedule",
                  str(settings.data_dir / "celerybeat-schedule")],
     }
-
-
-def start(settings: Settings, names=("api", "worker", "beat")) -> dict[str, subprocess.Popen]:
-    env = child_env(settings)
-    cmds = commands(settings)
-    return {n: subprocess.Popen(cmds[n], env=env, start_new_session=True) for n in names}
 
 
 def stop(procs: dict[str, subprocess.Popen], timeout: float = 15.0) -> None:
@@ -137,10 +131,67 @@ def zip_folder(folder: Path, archive: Path) -> None:
                 zf.write(p, p.relative_to(folder).as_posix())
 
 
+class Supervisor:
+    """Keeps API, worker and beat running: a child that exits is started again, with a log
+    line, after a back-off that doubles while it keeps dying (1 s up to 30 s) and resets
+    once it has run a minute. The others are never stopped because one died."""
+
+    BACKOFF_S = (1.0, 30.0)
+    HEALTHY_AFTER_S = 60.0
+
+    def __init__(self, settings: Settings, names=("api", "worker", "beat")):
+        self.settings, self.names = settings, names
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.started: dict[str, float] = {}
+        self.delay = dict.fromkeys(names, self.BACKOFF_S[0])
+        self.due: dict[str, float] = {}
+        self.restarts = dict.fromkeys(names, 0)
+
+    def start(self, name: str) -> None:
+        self.procs[name] = subprocess.Popen(commands(self.settings)[name],
+                                            env=child_env(self.settings),
+                                            start_new_session=True)
+        self.started[name] = time.monotonic()
+        say(f"{name} started (pid {self.procs[name].pid})")
+
+    def start_all(self) -> None:
+        for name in self.names:
+            self.start(name)
+
+    def check(self) -> None:
+        """Restart what has exited (once its back-off is over)."""
+        now = time.monotonic()
+        for name in self.names:
+            p = self.procs.get(name)
+            if p is not None and p.poll() is not None:
+                ran = now - self.started[name]
+                if ran > self.HEALTHY_AFTER_S:
+                    self.delay[name] = self.BACKOFF_S[0]
+                say(f"{name} (pid {p.pid}) exited with status {p.returncode} after {ran:.0f} s;"
+                    f" restarting in {self.delay[name]:.0f} s")
+                log.warning("child exited; restarting", extra={
+                    "child": name, "pid": p.pid, "status": p.returncode,
+                    "restart_in_s": self.delay[name]})
+                del self.procs[name]
+                self.due[name] = now + self.delay[name]
+                self.delay[name] = min(self.delay[name] * 2, self.BACKOFF_S[1])
+            if name not in self.procs and now >= self.due.get(name, 0.0):
+                self.restarts[name] += 1
+                self.start(name)
+
+    def stop(self) -> None:
+        stop(self.procs)
+
+
+def say(text: str) -> None:
+    print(f"flightmet up: {text}", file=sys.stderr, flush=True)
+
+
 def run(settings: Settings, sample: bool = True) -> int:
-    """Start everything, print where it is, supervise until a signal or a child stops."""
+    """Start everything, print where it is, supervise until SIGINT or SIGTERM."""
     prepare(settings)
-    procs = start(settings)
+    sup = Supervisor(settings)
+    sup.start_all()
     stopping = {"flag": False}
 
     def on_signal(signum, _frame):
@@ -153,15 +204,11 @@ def run(settings: Settings, sample: bool = True) -> int:
         wait_healthy(base)
         _announce(settings, base, sample)
         while not stopping["flag"]:
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if dead:
-                print(f"flightmet up: {', '.join(dead)} stopped; stopping the rest",
-                      file=sys.stderr)
-                return 1
+            sup.check()
             time.sleep(0.5)
         return 0
     finally:
-        stop(procs)
+        sup.stop()
 
 
 def _announce(settings: Settings, base: str, sample: bool) -> None:

@@ -87,3 +87,36 @@ def migrate(url: str, revision: str = "head") -> None:
     from alembic import command
 
     command.upgrade(alembic_config(url), revision)
+
+
+class CatalogUnavailable(Exception):
+    """The catalog cannot be reached or has not been created (or not migrated) yet."""
+
+
+def require_catalog(url: str) -> None:
+    """Raise ``CatalogUnavailable`` unless the catalog answers and is at the newest revision.
+
+    Commands that only make sense against an existing installation (tokens) call this
+    rather than creating an empty catalog somewhere by mistake.
+    """
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+    from sqlalchemy.exc import SQLAlchemyError
+
+    where = url.split("@")[-1]
+    if url.startswith("sqlite"):
+        path = url.split("///", 1)[-1]
+        if not path or path == ":memory:" or not Path(path).exists():
+            raise CatalogUnavailable(f"no catalog at {path}: give --data of an installation "
+                                     "(started once with flightmet up) or set "
+                                     "FLIGHTMET_CATALOG_URL")
+    head = ScriptDirectory.from_config(alembic_config(url)).get_current_head()
+    try:
+        with engine_for(url)[0].connect() as conn:
+            current = MigrationContext.configure(conn).get_current_revision()
+    except SQLAlchemyError as exc:
+        raise CatalogUnavailable(f"the catalog at {where} is unreachable "
+                                 f"({type(exc).__name__})") from exc
+    if current != head:
+        raise CatalogUnavailable(f"the catalog at {where} is at revision {current or 'none'}, "
+                                 f"not {head}: run flightmet migrate first")

@@ -78,3 +78,41 @@ def test_token_create_command_prints_a_working_token(api):
     assert r.status_code == 200
     r = api.client.post("/api/v1/reprocess", headers={"Authorization": f"Bearer {token}"})
     assert r.status_code == 403
+
+
+def flightmet(*args, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_token_list_and_revoke(api):
+    data = str(api.settings.data_dir)
+    token = flightmet("token", "create", "--role", "reader", "--name", "to revoke",
+                      "--data", data).stdout.strip()
+    h = {"Authorization": f"Bearer {token}"}
+    assert api.client.get("/api/v1/flights", headers=h).status_code == 200
+    listing = flightmet("token", "list", "--data", data).stdout
+    assert token not in listing
+    line = next(row for row in listing.splitlines() if row.endswith("to revoke"))
+    tid = line.split()[0]
+    assert "active" in line
+    out = flightmet("token", "revoke", tid, "--data", data)
+    assert out.returncode == 0 and "revoked" in out.stdout
+    assert api.client.get("/api/v1/flights", headers=h).status_code == 401
+    assert "revoked" in next(row for row in flightmet("token", "list", "--data", data)
+                             .stdout.splitlines() if row.endswith("to revoke"))
+    assert flightmet("token", "revoke", "999999", "--data", data).returncode == 2
+
+
+def test_token_commands_refuse_without_a_catalog(tmp_path):
+    import os
+
+    empty = tmp_path / "not-an-installation"
+    for cmd in (["create", "--role", "admin"], ["list"], ["revoke", "1"]):
+        out = flightmet("token", *cmd, "--data", str(empty))
+        assert out.returncode == 2 and "no catalog" in out.stderr and not out.stdout
+    assert not (empty / "catalog.sqlite").exists()
+    env = {**os.environ, "FLIGHTMET_CATALOG_URL":
+           "postgresql+psycopg://nobody@127.0.0.1:1/none?connect_timeout=2"}
+    out = flightmet("token", "create", "--role", "admin", env=env)
+    assert out.returncode == 2 and "unreachable" in out.stderr and not out.stdout
