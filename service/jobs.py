@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import shutil
-import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -63,8 +62,28 @@ class Claim:
     attempt: int
 
 
-def owner_name() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+def owner_name(ctx: Context) -> str:
+    return f"{ctx.settings.node}:{os.getpid()}"
+
+
+def owner_dead(ctx: Context, owner: str | None) -> bool:
+    """Whether ``owner`` (``host:pid:aN``) was a process of this host that no longer runs.
+
+    A job whose worker process died (SIGKILL, out of memory) is claimable at once by a
+    process on the same host (Celery redelivers a lost child's task there), without
+    waiting for its heartbeat to go stale; owners on other hosts are left to staleness.
+    """
+    host, _, rest = (owner or "").partition(":")
+    pid = rest.split(":", 1)[0]
+    if host != ctx.settings.node or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 # ------------------------------------------------------------------------------ claiming
@@ -79,10 +98,12 @@ def claim(ctx: Context, job_id: str) -> Claim | None:
             log.warning("message for an unknown job", extra={"job_id": job_id})
             return None
         attempt = job.attempts + 1
-        owner = f"{owner_name()}:a{attempt}"
+        owner = f"{owner_name(ctx)}:a{attempt}"
+        lost = (Job.state == "running") & (Job.heartbeat_at < stale)
+        if job.state == "running" and owner_dead(ctx, job.worker):
+            lost = (Job.state == "running") & (Job.worker == job.worker)
         rows = s.execute(update(Job).where(
-            Job.id == job_id, Job.attempts == attempt - 1,
-            or_(Job.state == "queued", (Job.state == "running") & (Job.heartbeat_at < stale)),
+            Job.id == job_id, Job.attempts == attempt - 1, or_(Job.state == "queued", lost),
         ).values(state="running", attempts=Job.attempts + 1, worker=owner, started_at=now,
                  heartbeat_at=now, stage="starting", progress=0.0)).rowcount
     if rows != 1:
@@ -490,7 +511,7 @@ def reject(ctx: Context, c: Claim, dump: Dump, reason: str, details: dict) -> No
     target = dump.storage_key
     if target.startswith("dumps/"):
         target = "rejected/" + target.split("/", 1)[1]
-        ctx.storage.move(dump.storage_key, target)
+        _move_folder(ctx, dump.storage_key, target)
     with session_scope(ctx.catalog) as s:
         row = s.get(Dump, dump.id)
         row.state, row.storage_key = "rejected", target
@@ -500,10 +521,15 @@ def reject(ctx: Context, c: Claim, dump: Dump, reason: str, details: dict) -> No
     log.warning("dump rejected", extra={"dump_id": dump.id, "reason": scrub_paths(reason)})
 
 
+def _move_folder(ctx: Context, key: str, target: str) -> None:
+    """Move the folder holding ``key`` (a dump's ``<prefix>/<sha256>/``) to ``target``'s."""
+    ctx.storage.move(key.rsplit("/", 1)[0], target.rsplit("/", 1)[0])
+
+
 def _accept_again(ctx: Context, dump: Dump) -> None:
     """A rejected dump that a newer version could read goes back into the store."""
     target = "dumps/" + dump.storage_key.split("/", 1)[1]
-    ctx.storage.move(dump.storage_key, target)
+    _move_folder(ctx, dump.storage_key, target)
     with session_scope(ctx.catalog) as s:
         row = s.get(Dump, dump.id)
         row.state, row.storage_key, row.rejected = "accepted", target, None
@@ -569,8 +595,9 @@ def reap(ctx: Context) -> dict:
     stale = now - dt.timedelta(seconds=ctx.settings.stale_after_s)
     requeue, failed = [], []
     with session_scope(ctx.catalog) as s:
-        for job in s.scalars(select(Job).where(Job.state == "running",
-                                               Job.heartbeat_at < stale)):
+        for job in s.scalars(select(Job).where(Job.state == "running")):
+            if job.heartbeat_at >= stale and not owner_dead(ctx, job.worker):
+                continue
             if job.attempts >= ctx.settings.max_attempts:
                 job.state, job.finished_at, job.stage = "failed", now, "failed"
                 job.error = {"status": 500, "code": "worker_lost", "details": None,
@@ -578,7 +605,7 @@ def reap(ctx: Context) -> dict:
                 failed.append(job.id)
             else:
                 job.state, job.worker = "queued", None
-                job.stage = "re-queued: its worker stopped beating"
+                job.stage = "re-queued: its worker died or stopped beating"
                 requeue.append(job.id)
     lost = _lost_queued(ctx, now)
     for job_id in requeue + lost:

@@ -47,9 +47,11 @@ class Settings(BaseSettings):
     broker_visibility_timeout_s: int = 4000
     max_attempts: int = 3
     retry_backoff_s: float = 5.0
-    heartbeat_s: float = 10.0
-    stale_after_s: float = 60.0
-    reaper_period_s: float = 30.0
+    heartbeat_s: float = 5.0
+    #: a job's worker on another host counts as lost after this long without a heartbeat
+    #: (on the reaper's own host a dead worker process is seen at the next reaper run)
+    stale_after_s: float = 20.0
+    reaper_period_s: float = 5.0
     requeue_queued_after_s: float = 300.0
     job_pause_s: float = Field(0.0, description="pause after each stage (fault drills only)")
 
@@ -63,6 +65,8 @@ class Settings(BaseSettings):
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 
+    node_name: str | None = Field(None, description="this host's name in job owners "
+                                                    "(default: the host name)")
     host: str = "127.0.0.1"
     port: int = 8000
     log_level: str = "INFO"
@@ -107,6 +111,13 @@ class Settings(BaseSettings):
     def work_dir(self) -> Path:
         """Local scratch space (uploads in flight, unpacking, processing before publish)."""
         return self.data_dir / "work"
+
+    @property
+    def node(self) -> str:
+        """This host's name as job owners record it."""
+        import socket
+
+        return self.node_name or socket.gethostname()
 
     @property
     def tmp_dir(self) -> Path:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import time
 
 import pandas as pd
 import pytest
@@ -35,24 +36,44 @@ def processed(stack, sample):
     r = stack.upload(sample.dump, sample.aircraft)
     assert r.status_code == 202, r.text
     up = r.json()
-    job = stack.wait_job(up["job_id"])
+    seen = []
+    with stack.client("reader") as c:
+        while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["state"] in ("queued",
+                                                                                 "running"):
+            seen.append((job["stage"], job["progress"], dict(job["stages"])))
+            time.sleep(0.1)
     assert job["state"] == "succeeded", job
-    return up, job
+    return up, job, seen
 
 
-def test_upload_job_succeeds_with_the_flights_of_flightmet_process(processed, sample):
-    _, job = processed
+def source_id(stack, fid: str) -> str:
+    with stack.client("reader") as c:
+        return c.get(f"/api/v1/flights/{fid}").json()["source_flight_id"]
+
+
+def test_upload_job_succeeds_with_the_flights_of_flightmet_process(processed, stack, sample):
+    _, job, _ = processed
     expected = sorted(p.name for p in sample.reference.iterdir() if p.is_dir())
-    assert job["flights"] == expected
+    assert sorted(source_id(stack, f) for f in job["flights"]) == expected
     assert job["progress"] == 1.0 and job["error"] is None
+    assert job["stages"]["navigation"] == job["stages"]["wind"] == 1.0
+
+
+def test_progress_moves_during_navigation(processed):
+    _, _, seen = processed
+    during = sorted({p for stage, p, _ in seen if stage == "navigation"})
+    inside = sorted({st["navigation"] for stage, _, st in seen if stage == "navigation"})
+    assert len(during) >= 2 and len(inside) >= 2, seen
+    progress = [p for _, p, _ in seen]
+    assert progress == sorted(progress)
 
 
 def test_every_product_equals_the_cli_output(processed, stack, sample):
     """Generic over whatever the chain writes: Parquet products and JSON documents."""
-    _, job = processed
+    _, job, _ = processed
     with stack.client("reader") as c:
         for fid in job["flights"]:
-            folder = sample.reference / fid
+            folder = sample.reference / source_id(stack, fid)
             for f in sorted(folder.glob("*.parquet")):
                 path = f.stem if f.stem in NAMED_PRODUCTS else f"products/{f.stem}"
                 r = c.get(f"/api/v1/flights/{fid}/{path}", params={"format": "parquet"})
@@ -68,10 +89,12 @@ def test_every_product_equals_the_cli_output(processed, stack, sample):
 
 
 def test_flight_listing_and_filters(processed, stack):
-    _, job = processed
+    _, job, _ = processed
     with stack.client("reader") as c:
-        flights = c.get("/api/v1/flights").json()["flights"]
+        listing = c.get("/api/v1/flights").json()
+        flights = listing["flights"]
         assert [f["flight_id"] for f in flights] == job["flights"]
+        assert listing["total"] == len(flights) and listing["next_offset"] is None
         f0 = flights[0]
         assert f0["state"] == "succeeded" and f0["current"]
         assert c.get("/api/v1/flights", params={"date_from": f0["date"], "date_to": f0["date"]}
@@ -85,7 +108,7 @@ def test_flight_listing_and_filters(processed, stack):
 
 
 def test_missing_products_are_a_clear_404(processed, stack):
-    _, job = processed
+    _, job, _ = processed
     fid = job["flights"][0]
     with stack.client("reader") as c:
         products = c.get("/api/v1/flights").json()["flights"][0]["products"]
@@ -101,7 +124,7 @@ def test_missing_products_are_a_clear_404(processed, stack):
 
 
 def test_same_dump_twice_same_dump_and_job_unless_asked(processed, stack, sample):
-    up, _ = processed
+    up, _, _ = processed
     again = stack.upload(sample.dump, sample.aircraft).json()
     assert again["dump_id"] == up["dump_id"] and again["job_id"] == up["job_id"]
     assert again["duplicate"] and not again["new_job"]
@@ -123,6 +146,9 @@ def test_unreadable_dump_fails_with_a_4xx_reason(stack, tmp_path):
     assert "05010300.BLF" in err["message"]
     assert err["details"]["contents"]["raw"] == ["05010300.BLF"]
     assert job["attempts"] == 1
+    with stack.client("reader") as c:
+        dump = c.get(f"/api/v1/dumps/{r.json()['dump_id']}").json()
+    assert dump["state"] == "rejected" and "05010300.BLF" in dump["rejected"]["reason"]
 
 
 def test_health_and_metrics(stack, processed):
@@ -136,7 +162,7 @@ def test_health_and_metrics(stack, processed):
 
 def test_sounding_is_read_matched_and_its_flights_reprocessed(processed, stack, sample):
     assert sample.sounding is not None, "the simulator writes a sounding beside each flight"
-    _, job = processed
+    _, job, _ = processed
     with stack.client("uploader") as c:
         r = c.post("/api/v1/soundings", files={"file": (sample.sounding.name,
                                                         sample.sounding.read_bytes())})
