@@ -39,6 +39,7 @@ from service.catalog.models import JOB_STATES, Job, Token
 from service.errors import ErrorResponse, InvalidRequest, ServiceError, TooLarge, error_doc
 from service.params import parse_time
 from service.settings import Settings, get_settings
+from service.storage import StorageUnavailable
 
 log = logging.getLogger("service.api")
 
@@ -297,6 +298,10 @@ def _install_handlers(app: FastAPI) -> None:
     async def _http(_request, exc: StarletteHTTPException):
         code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
         return reply(exc.status_code, code, str(exc.detail))
+
+    @app.exception_handler(StorageUnavailable)
+    async def _storage(_request, exc: StorageUnavailable):
+        return reply(503, "unavailable", f"{exc}; try again shortly")
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception):

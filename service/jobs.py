@@ -356,8 +356,9 @@ def publish(ctx: Context, c: Claim, job: Job, outputs, keys: dict[str, str]
 
 
 def switch(ctx: Context, c: Claim, job: Job, published: list[Published],
-           stages: dict | None = None) -> None:
-    """One transaction: result rows, flights pointed at them, the job succeeded."""
+           stages: dict | None = None, finish: bool = True) -> None:
+    """One transaction: result rows, flights pointed at them, the job succeeded (or, with
+    ``finish`` off, still running: its diagnosis follows)."""
     now = utcnow()
     with session_scope(ctx.catalog) as s:
         owned = s.scalar(select(Job).where(_owned(c)).with_for_update())
@@ -374,18 +375,53 @@ def switch(ctx: Context, c: Claim, job: Job, published: list[Published],
                 old = s.get(Result, fl.result_id)
                 old.state, old.superseded_at = "previous", now
             fl.result_id = res.id
-        owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
-        owned.finished_at, owned.flights = now, [o.flight_id for o in published]
+        owned.flights = [o.flight_id for o in published]
         if stages is not None:
             owned.stages = {**stages, "publishing": 1.0}
+        if finish:
+            owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
+            owned.finished_at = now
+
+
+def attach_diagnosis(ctx: Context, c: Claim, job: Job, published: list[Published],
+                     folders: dict[str, Path], stages: Stages) -> None:
+    """Each flight's folder again, now with its diagnosis, under a key of its own; one
+    transaction points the results at them and ends the job; the first folders go."""
+    moved = []
+    for pub in published:
+        key = f"{pub.key}-d"
+        docs = sorted(p.stem for p in folders[pub.flight_id].glob("*.json"))
+        ctx.storage.publish_dir(folders[pub.flight_id], key)
+        moved.append((pub, key, docs))
+    with session_scope(ctx.catalog) as s:
+        owned = s.scalar(select(Job).where(_owned(c)).with_for_update())
+        if owned is None:
+            raise LostClaim(c.job_id)
+        for pub, key, docs in moved:
+            res = s.scalar(select(Result).where(Result.job_id == job.id,
+                                                Result.flight_id == pub.flight_id))
+            res.storage_key, res.documents = key, docs
+        owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
+        owned.finished_at, owned.stages = utcnow(), {**stages.done, "publishing": 1.0}
+    for pub in published:
+        ctx.storage.remove(pub.key)
+
+
+def finish(ctx: Context, c: Claim, stages: Stages) -> None:
+    """The job succeeded with what is already switched in."""
+    with session_scope(ctx.catalog) as s:
+        s.execute(update(Job).where(_owned(c)).values(
+            state="succeeded", progress=1.0, stage="done", finished_at=utcnow(),
+            stages={**stages.done, "publishing": 1.0}))
 
 
 def remove_leftovers(ctx: Context, c: Claim, job: Job, flight_ids: list[str]) -> None:
     """Folders that earlier, dead attempts of this job left under its flights."""
+    mine = (f"{job.id}-a{c.attempt}", f"{job.id}-a{c.attempt}-d")
     for fid in flight_ids:
         parent = result_key(PROCESSING_VERSION, job.config_hash, fid, "x").rsplit("/", 1)[0]
         for name in ctx.storage.list(parent):
-            if name.startswith(job.id) and name != f"{job.id}-a{c.attempt}":
+            if name.startswith(job.id) and name not in mine:
                 ctx.storage.remove(f"{parent}/{name}")
 
 
@@ -419,15 +455,21 @@ def execute(ctx: Context, c: Claim) -> None:
         soundings = soundings_for(ctx, keys.values())
         outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
                           progress=stages.callback(0.05, 0.90), ingested=ingested)
-        if ctx.settings.diagnose:
-            stages.update(0.9, "diagnosis", 0.0, force=True)
-            diagnose_or_record(ctx, c, stages, ingested, outputs, cfg)
-        stages.update(0.99, "publishing", 0.0, force=True)
+        # Products are switched in first: readers see them while the diagnosis runs.
+        stages.update(0.9, "publishing", 0.0, force=True)
+        copies = _copies(outputs, scratch / "diagnosis") if ctx.settings.diagnose else []
         published = publish(ctx, c, job, outputs, keys)
-        switch(ctx, c, job, published, stages.done)
+        switch(ctx, c, job, published, stages.done, finish=not ctx.settings.diagnose)
         remove_leftovers(ctx, c, job, [p.flight_id for p in published])
         if dump.state == "rejected":
             _accept_again(ctx, dump)
+        if ctx.settings.diagnose:
+            stages.update(0.92, "diagnosis", 0.0, force=True)
+            if diagnose_or_record(ctx, c, stages, ingested, copies, cfg):
+                folders = {keys[o.flight_id]: o.folder for o in copies}
+                attach_diagnosis(ctx, c, job, published, folders, stages)
+            else:
+                finish(ctx, c, stages)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
@@ -436,9 +478,23 @@ DIAGNOSIS_FAULTS = (BadInput, ArithmeticError, ValueError, np.linalg.LinAlgError
                     RuntimeError, KeyError, IndexError)
 
 
+def _copies(outputs, into: Path) -> list:
+    """The output folders copied (publishing moves them; the diagnosis writes into them)."""
+    import dataclasses
+
+    out = []
+    for o in outputs:
+        target = into / o.flight_id
+        shutil.copytree(o.folder, target)
+        out.append(dataclasses.replace(o, folder=target))
+    return out
+
+
 def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs, cfg
-                       ) -> None:
-    """Run the closed loop; a failure of it marks the diagnosis failed, not the products."""
+                       ) -> bool:
+    """Run the closed loop; a failure of it marks the diagnosis failed, not the products.
+
+    Returns whether the diagnosis was written."""
     try:
         diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
     except DIAGNOSIS_FAULTS as exc:
@@ -446,8 +502,9 @@ def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs
         log.warning("diagnosis failed; products kept", extra={"job_id": c.job_id,
                                                               "error": why})
         stages.failed["diagnosis"] = why
-        return
+        return False
     stages.update(0.98, "diagnosis", 1.0, force=True)
+    return True
 
 
 class Stages:

@@ -35,6 +35,43 @@ def safe_filename(name: str | None, default: str = "upload.bin") -> str:
     return base or default
 
 
+class StorageUnavailable(OSError):
+    """The object store did not answer (retried as a transient fault)."""
+
+
+def _remote_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions of the object-store clients that mean "not reachable right now"."""
+    found: list[type[BaseException]] = []
+    try:
+        from botocore.exceptions import BotoCoreError
+
+        found.append(BotoCoreError)
+    except ImportError:
+        pass
+    try:
+        from aiohttp import ClientError
+
+        found.append(ClientError)
+    except ImportError:
+        pass
+    return tuple(found)
+
+
+def _transient(method):
+    """Re-raise an object store client's connection errors as ``StorageUnavailable``."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except self.remote_errors as exc:
+            raise StorageUnavailable(f"the object store did not answer "
+                                     f"({type(exc).__name__})") from exc
+
+    return wrapper
+
+
 class Storage:
     """The object store (or local folder) under one URL."""
 
@@ -43,13 +80,16 @@ class Storage:
         self.fs, root = fsspec.core.url_to_fs(url)
         self.root = root.rstrip("/")
         self.local = self.fs.protocol in ("file", "local") or "file" in self.fs.protocol
+        self.remote_errors = () if self.local else _remote_errors()
 
     def path(self, key: str) -> str:
         return f"{self.root}/{key}"
 
+    @_transient
     def exists(self, key: str) -> bool:
         return self.fs.exists(self.path(key))
 
+    @_transient
     def put_file(self, local: Path, key: str) -> None:
         """Store a local file under ``key`` (moved when the store is local)."""
         target = self.path(key)
@@ -61,6 +101,7 @@ class Storage:
             self.fs.put_file(str(local), target)
             Path(local).unlink()
 
+    @_transient
     def publish_dir(self, local: Path, key: str) -> None:
         """Move a complete local folder to ``key``, replacing what an earlier try left."""
         target = self.path(key)
@@ -77,6 +118,7 @@ class Storage:
         else:
             self.fs.put(str(local), target, recursive=True)
 
+    @_transient
     def fetch(self, key: str, dest: Path) -> Path:
         """A local path holding ``key`` (the file itself when the store is local)."""
         if self.local:
@@ -85,6 +127,7 @@ class Storage:
         self.fs.get(self.path(key), str(dest), recursive=True)
         return dest
 
+    @_transient
     def move(self, src: str, dst: str) -> None:
         """Move a stored file or folder to another key."""
         source, target = self.path(src), self.path(dst)
@@ -94,10 +137,12 @@ class Storage:
         else:
             self.fs.mv(source, target, recursive=True)
 
+    @_transient
     def remove(self, key: str) -> None:
         if self.fs.exists(self.path(key)):
             self.fs.rm(self.path(key), recursive=True)
 
+    @_transient
     def list(self, key: str) -> list[str]:
         """Names directly under ``key`` ([] when absent)."""
         if not self.fs.exists(self.path(key)):
@@ -105,10 +150,12 @@ class Storage:
         return sorted(p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(self.path(key),
                                                                            detail=False))
 
+    @_transient
     def read_bytes(self, key: str) -> bytes:
         with self.fs.open(self.path(key), "rb") as f:
             return f.read()
 
+    @_transient
     def parquet_file(self, key: str) -> pq.ParquetFile:
         return pq.ParquetFile(self.fs.open(self.path(key), "rb"))
 

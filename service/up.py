@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 import zipfile
 from pathlib import Path
 
@@ -56,7 +57,8 @@ def commands(settings: Settings) -> dict[str, list[str]]:
                 str(settings.port), "--log-level", "warning"],
         "worker": [py, "-m", "celery", "-A", "workers.celery_app", "worker", "-Q",
                    settings.queue, "--concurrency", str(settings.worker_concurrency),
-                   "--loglevel", settings.log_level, "-n", f"flightmet-{os.getpid()}@%h"],
+                   "--loglevel", settings.log_level,
+                   "-n", f"flightmet-{settings.node}-{uuid.uuid4().hex[:6]}@%h"],
         "beat": [py, "-m", "celery", "-A", "workers.celery_app", "beat", "--loglevel",
                  settings.log_level, "--schedule",
                  str(settings.data_dir / "celerybeat-schedule")],

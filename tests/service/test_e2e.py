@@ -199,6 +199,14 @@ def test_job_runs_the_closed_loop_like_flightmet_diagnose(sample, tmp_path):
     try:
         stack.start()
         up = stack.upload(sample.dump, aircraft).json()
+        # The products are readable while the diagnosis runs (switched in first).
+        with stack.client("reader") as c:
+            while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["stage"] != \
+                    "diagnosis" and job["state"] in ("queued", "running"):
+                time.sleep(0.1)
+            if job["stage"] == "diagnosis":
+                assert job["flights"] and c.get(f"/api/v1/flights/{job['flights'][0]}/wind",
+                                                params={"rate": 1}).status_code == 200
         job = stack.wait_job(up["job_id"], timeout=600)
         assert job["state"] == "succeeded", job
         fid = job["flights"][0]

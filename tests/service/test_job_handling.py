@@ -60,7 +60,8 @@ def test_a_failing_diagnosis_marks_the_diagnosis_not_the_products(tmp_path):
     flight.streams = {}  # the loop cannot rerun filter 1 on this flight
     out = FlightOutput(flight.flight_id, tmp_path / "out", ["wind"], {})
     stages = jobs.Stages(api.ctx, c)
-    jobs.diagnose_or_record(api.ctx, c, stages, ingested, [out], reference_aircraft())
+    assert not jobs.diagnose_or_record(api.ctx, c, stages, ingested, [out],
+                                       reference_aircraft())
     assert stages.done["diagnosis"].startswith("failed: NavigationInputError")
     keys = jobs.record_flights(api.ctx, _dump(api, up), reference_aircraft(), ingest([blf]))
     published = [jobs.Published(k, f"results/x/{k}/j", ["wind"], ["report"])

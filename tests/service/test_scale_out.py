@@ -45,7 +45,8 @@ def s3_server():
     proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p",
                              str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     endpoint = f"http://127.0.0.1:{port}"
-    env = {"FSSPEC_S3_ENDPOINT_URL": endpoint, "AWS_ACCESS_KEY_ID": "testing",
+    env = {"FSSPEC_S3_ENDPOINT_URL": endpoint, "AWS_ENDPOINT_URL": endpoint,
+           "AWS_ACCESS_KEY_ID": "testing",
            "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -57,7 +58,9 @@ def s3_server():
                 break
             except httpx.TransportError:
                 time.sleep(0.2)
-        yield endpoint
+        import s3fs
+
+        yield s3fs.S3FileSystem(endpoint_url=endpoint)
     finally:
         proc.terminate()
         proc.wait(10)
@@ -88,10 +91,8 @@ def hosts(request, tmp_path):
     broker = AMQP_URL if request.param == "rabbitmq" else REDIS_URL
     url, drop = postgres_database()
     bucket = f"flightmet-{uuid.uuid4().hex[:8]}"
-    with s3_server():
-        import s3fs
-
-        s3fs.S3FileSystem().mkdir(bucket)
+    with s3_server() as fs:
+        fs.mkdir(bucket)
         shared = {**FAST, "catalog_url": url, "broker_url": broker,
                   "storage_url": f"s3://{bucket}/archive", "worker_concurrency": 1,
                   "queue": f"flightmet-{uuid.uuid4().hex[:8]}", "job_pause_s": 1.0}
@@ -110,7 +111,7 @@ def hosts(request, tmp_path):
         try:
             a.start()
             b.start("worker")
-            yield a, b, bucket
+            yield a, b, bucket, fs
         finally:
             a.stop()
             b.stop()
@@ -123,16 +124,13 @@ def owners(stack, job_ids) -> dict[str, str]:
 
 
 def test_two_hosts_share_broker_catalog_and_s3(hosts, sample, tmp_path):
-    a, b, bucket = hosts
+    a, b, bucket, fs = hosts
     ups = [a.upload(sample.dump, sample.aircraft).json(),
            a.upload(*other_dump(tmp_path)).json()]
     jobs = [a.wait_job(u["job_id"], timeout=600) for u in ups]
     assert all(j["state"] == "succeeded" for j in jobs), jobs
     hosts_used = {w.split(":")[0] for w in owners(a, [u["job_id"] for u in ups]).values()}
     assert hosts_used == {"host-a", "host-b"}, hosts_used
-    import s3fs
-
-    fs = s3fs.S3FileSystem()
     assert fs.ls(f"{bucket}/archive/dumps")  # the dumps are in the object store
     with a.client("reader") as c:  # the sample's products equal `flightmet process`'s
         for fid in jobs[0]["flights"]:

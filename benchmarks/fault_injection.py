@@ -1,0 +1,304 @@
+"""Fault injection on the service: workers SIGKILLed at random moments across the stages of
+running jobs, a broker restart and a catalog (PostgreSQL) restart during jobs, on Redis and on
+RabbitMQ. Prints the counts and the recovery time per fault.
+
+    .venv/bin/python benchmarks/fault_injection.py --kills 10
+
+The broker and the catalog that are restarted are private instances started by this script
+on free ports (redis-server, rabbitmq-server, PostgreSQL's initdb/pg_ctl run as the
+``postgres`` user), so nothing else on the machine is disturbed. Dumps are hand-made 20 s
+logs (tests/busgen.py). A killed worker is started again at once, as its supervisor would.
+
+Recovery time: for a SIGKILL, from the kill to the job claimed again by a live worker; for a
+broker or catalog restart, from the service being back to the next job progress written.
+At the end every job must have succeeded exactly once (its results = its flights, all from
+its last attempt), no flight may point at an incomplete result folder, every dump uploaded
+must be in the catalog and in the store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sqlalchemy import select  # noqa: E402
+
+from service.catalog.db import dispose_all, session_scope  # noqa: E402
+from service.catalog.models import Dump, Flight, Job, Result  # noqa: E402
+from tests.service.conftest import busgen_dump, free_port, make_stack  # noqa: E402
+
+PG_BIN = next(iter(sorted(Path("/usr/lib/postgresql").glob("*/bin"))), None)
+
+
+def wait_port(port: int, timeout: float = 60.0) -> None:
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"nothing listening on 127.0.0.1:{port} after {timeout:.0f} s")
+
+
+class PrivateRedis:
+    def __init__(self, root: Path):
+        self.port, self.proc = free_port(), None
+
+    url = property(lambda self: f"redis://127.0.0.1:{self.port}/0")
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(["redis-server", "--port", str(self.port), "--bind",
+                                      "127.0.0.1", "--save", "", "--appendonly", "no"],
+                                     stdout=subprocess.DEVNULL)
+        wait_port(self.port)
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(30)
+
+
+class PrivateRabbit:
+    def __init__(self, root: Path):
+        self.port, self.dir = free_port(), root / "rabbit"
+        self.node = f"fm{uuid.uuid4().hex[:6]}@localhost"
+        (self.dir / "mnesia").mkdir(parents=True)
+        (self.dir / "plugins").write_text("[].\n")
+        self.env = {**os.environ, "RABBITMQ_NODENAME": self.node,
+                    "RABBITMQ_NODE_PORT": str(self.port),
+                    "RABBITMQ_DIST_PORT": str(free_port()),
+                    "RABBITMQ_MNESIA_BASE": str(self.dir / "mnesia"),
+                    "RABBITMQ_LOG_BASE": str(self.dir / "log"),
+                    "RABBITMQ_ENABLED_PLUGINS_FILE": str(self.dir / "plugins"),
+                    "RABBITMQ_CONFIG_FILE": str(self.dir / "none")}
+
+    url = property(lambda self: f"amqp://guest:guest@127.0.0.1:{self.port}//")
+
+    def start(self) -> None:
+        subprocess.run(["rabbitmq-server", "-detached"], env=self.env, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wait_port(self.port, 120)
+
+    def stop(self) -> None:
+        subprocess.run(["rabbitmqctl", "-n", self.node, "stop"], env=self.env,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+
+
+class PrivatePostgres:
+    def __init__(self, root: Path):
+        self.port, self.dir = free_port(), root / "pg"
+        self.dir.mkdir()
+        shutil.chown(self.dir, "postgres", "postgres")
+        self._pg("initdb", "-D", str(self.dir), "-A", "trust", "-U", "postgres")
+
+    url = property(lambda self: f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/postgres")
+
+    def _pg(self, tool: str, *args: str) -> None:
+        subprocess.run(["runuser", "-u", "postgres", "--", str(PG_BIN / tool), *args],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def start(self) -> None:
+        self._pg("pg_ctl", "-D", str(self.dir), "-w", "-l", str(self.dir / "log"), "-o",
+                 f"-p {self.port} -k {self.dir} -c listen_addresses=127.0.0.1", "start")
+
+    def stop(self) -> None:
+        self._pg("pg_ctl", "-D", str(self.dir), "-m", "fast", "-w", "stop")
+
+
+def jobs_now(stack) -> list[Job]:
+    try:
+        with session_scope(stack.settings.catalog) as s:
+            return list(s.scalars(select(Job)))
+    except Exception:  # noqa: BLE001 - the catalog may be the thing restarting
+        return []
+
+
+def feed(stack, dumps: list[Path], rng: random.Random, keep: int = 2) -> None:
+    """Keep at least ``keep`` jobs queued or running (forced reprocessing of a dump)."""
+    active = [j for j in jobs_now(stack) if j.state in ("queued", "running")]
+    for _ in range(keep - len(active)):
+        r = stack.upload(rng.choice(dumps), reprocess="true")
+        if r.status_code != 202:
+            raise RuntimeError(f"upload refused: {r.text}")
+
+
+def kill_once(stack, dumps, rng) -> tuple[float, str]:
+    """SIGKILL the worker while a job is in a randomly chosen stage; restart it; the time
+    until that job is claimed again."""
+    target = rng.choice(["ingest", "navigation", "flexure", "temperature", "wind",
+                         "turbulence", "publishing", "any"])
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        feed(stack, dumps, rng)
+        running = [j for j in jobs_now(stack) if j.state == "running"
+                   and (target == "any" or j.stage == target)]
+        if running:
+            break
+        time.sleep(0.05)
+    else:
+        running = [j for j in jobs_now(stack) if j.state == "running"]
+        if not running:
+            return float("nan"), "none running"
+    job = rng.choice(running)
+    time.sleep(rng.uniform(0.0, 0.5))
+    stack.kill("worker")
+    t0 = time.monotonic()
+    stack.start("worker")
+    while time.monotonic() - t0 < 300:
+        with session_scope(stack.settings.catalog) as s:
+            now = s.get(Job, job.id)
+        if now.attempts > job.attempts or now.state != "running":
+            return time.monotonic() - t0, job.stage or "?"
+        time.sleep(0.1)
+    return float("inf"), job.stage or "?"
+
+
+def restart_once(stack, service, dumps, rng) -> float:
+    """Restart a broker or the catalog while jobs run; time to the next progress written."""
+    feed(stack, dumps, rng)
+    deadline = time.monotonic() + 120
+    while not any(j.state == "running" for j in jobs_now(stack)):
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    service.stop()
+    time.sleep(2.0)
+    service.start()
+    t0 = time.monotonic()
+    dispose_all()
+    seen = {j.id: (j.progress, j.state) for j in jobs_now(stack)}
+    while time.monotonic() - t0 < 600:
+        now = {j.id: (j.progress, j.state) for j in jobs_now(stack)}
+        if now and any(seen.get(k) != v for k, v in now.items()):
+            return time.monotonic() - t0
+        if not seen:
+            seen = now
+        time.sleep(0.2)
+    return float("inf")
+
+
+def audit(stack, dumps_uploaded: set[str]) -> dict:
+    """Exactly once, no duplicate or half-visible result, no lost dump."""
+    store = stack.settings.data_dir / "store"
+    with session_scope(stack.settings.catalog) as s:
+        jobs = list(s.scalars(select(Job)))
+        results = list(s.scalars(select(Result)))
+        flights = list(s.scalars(select(Flight)))
+        dumps = {d.id: d for d in s.scalars(select(Dump))}
+    by_job: dict[str, list[Result]] = {}
+    for r in results:
+        by_job.setdefault(r.job_id, []).append(r)
+    out = {"jobs": len(jobs), "succeeded": 0, "failed": 0, "not_finished": 0,
+           "duplicate_results": 0, "results_of_dead_attempts": 0, "half_visible": 0,
+           "lost_dumps": 0}
+    for j in jobs:
+        if j.state == "succeeded":
+            out["succeeded"] += 1
+        elif j.state == "failed":
+            out["failed"] += 1
+        else:
+            out["not_finished"] += 1
+        mine = by_job.get(j.id, [])
+        if j.state == "succeeded" and j.stage != "already current":
+            out["duplicate_results"] += max(0, len(mine) - len(j.flights or []))
+            out["results_of_dead_attempts"] += sum(
+                not r.storage_key.endswith(f"-a{j.attempts}") for r in mine)
+    current = {r.id: r for r in results}
+    for fl in flights:
+        r = current.get(fl.result_id)
+        if r is None:
+            continue
+        folder = store / r.storage_key
+        complete = (folder / "report.json").is_file() and all(
+            (folder / f"{p}.parquet").is_file() for p in r.products)
+        out["half_visible"] += not complete
+    for d in dumps_uploaded:
+        row = dumps.get(d)
+        out["lost_dumps"] += row is None or not (store / row.storage_key).is_file()
+    return out
+
+
+def run_broker(kind: str, root: Path, kills: int, seed: int) -> dict:
+    rng = random.Random(seed)
+    root.mkdir(parents=True)
+    pg = PrivatePostgres(root)
+    broker = (PrivateRedis if kind == "redis" else PrivateRabbit)(root)
+    pg.start()
+    broker.start()
+    dumps = [busgen_dump(root / f"d{i}" / "04300200.BLF", seconds=20, seed=100 + i)
+             for i in range(4)]
+    stack = make_stack(root / "data", catalog_url=pg.url, broker_url=broker.url,
+                       job_pause_s=0.3, requeue_queued_after_s=5.0)
+    uploaded = set()
+    rec = {"kill": [], "broker_restart": [], "catalog_restart": []}
+    stages = []
+    try:
+        stack.start()
+        for d in dumps:
+            uploaded.add(stack.upload(d).json()["dump_id"])
+        for i in range(kills):
+            t, stage = kill_once(stack, dumps, rng)
+            rec["kill"].append(t)
+            stages.append(stage)
+            print(f"  {kind}: kill {i + 1}/{kills} in {stage}: recovered in {t:.1f} s",
+                  flush=True)
+        rec["broker_restart"].append(restart_once(stack, broker, dumps, rng))
+        print(f"  {kind}: broker restart: {rec['broker_restart'][-1]:.1f} s", flush=True)
+        rec["catalog_restart"].append(restart_once(stack, pg, dumps, rng))
+        print(f"  {kind}: catalog restart: {rec['catalog_restart'][-1]:.1f} s", flush=True)
+        deadline = time.monotonic() + 900
+        while any(j.state in ("queued", "running") for j in jobs_now(stack)) \
+                and time.monotonic() < deadline:
+            time.sleep(1.0)
+        counts = audit(stack, uploaded)
+    finally:
+        stack.stop()
+        broker.stop()
+        pg.stop()
+        dispose_all()
+    return {"counts": counts, "recovery_s": rec, "kill_stages": stages}
+
+
+def summary(values: list[float]) -> str:
+    ok = [v for v in values if v == v]
+    if not ok:
+        return "n/a"
+    return f"median {statistics.median(ok):.1f} s, max {max(ok):.1f} s (n={len(ok)})"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kills", type=int, default=10, help="SIGKILLs per broker")
+    p.add_argument("--brokers", nargs="+", default=["redis", "rabbitmq"])
+    p.add_argument("--seed", type=int, default=1)
+    args = p.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="flightmet-faults-"))
+    os.chmod(root, 0o755)
+    for kind in args.brokers:
+        print(f"{kind}: {args.kills} worker kills, a broker restart, a catalog restart")
+        out = run_broker(kind, root / kind, args.kills, args.seed)
+        print(f"{kind}: counts {out['counts']}")
+        print(f"{kind}: kill stages {out['kill_stages']}")
+        for fault, values in out["recovery_s"].items():
+            print(f"{kind}: recovery after {fault}: {summary(values)}")
+    shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    main()
