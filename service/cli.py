@@ -67,9 +67,11 @@ def cmd_process(args) -> int:
 
 def cmd_diagnose(args) -> int:
     from processing.diagnostics.run import diagnose
+    from processing.soundings import read_sounding
 
+    soundings = [s for path in args.sounding for s in read_sounding(path)]
     for doc in diagnose(args.input, args.report, aircraft=args.aircraft,
-                        truth_dir=args.truth, alpha=args.alpha):
+                        truth_dir=args.truth, alpha=args.alpha, soundings=soundings):
         added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
         print(f"{doc['flight_id']}: {added or 'no effect added'}; "
               f"unexplained: {len(doc['unexplained'])} stream(s)")
@@ -256,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("input", nargs="+")
     dg.add_argument("--aircraft", required=True, help="aircraft.toml")
     dg.add_argument("--report", required=True, help="report folder")
-    dg.add_argument("--sounding", action="append", default=[])
+    dg.add_argument("--sounding", action="append", default=[],
+                    help="radiosonde file(s): the report compares with them before and after")
     dg.add_argument("--truth", help="truth folder of a simulated drive (found by default)")
     dg.add_argument("--alpha", type=float, default=0.01,
                     help="false-alarm probability per iteration (default 0.01)")

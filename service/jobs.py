@@ -465,7 +465,7 @@ def execute(ctx: Context, c: Claim) -> None:
             _accept_again(ctx, dump)
         if ctx.settings.diagnose:
             stages.update(0.92, "diagnosis", 0.0, force=True)
-            if diagnose_or_record(ctx, c, stages, ingested, copies, cfg):
+            if diagnose_or_record(ctx, c, stages, ingested, copies, cfg, soundings):
                 folders = {keys[o.flight_id]: o.folder for o in copies}
                 attach_diagnosis(ctx, c, job, published, folders, stages)
             else:
@@ -490,13 +490,14 @@ def _copies(outputs, into: Path) -> list:
     return out
 
 
-def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs, cfg
-                       ) -> bool:
+def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs, cfg,
+                       soundings: list | None = None) -> bool:
     """Run the closed loop; a failure of it marks the diagnosis failed, not the products.
 
     Returns whether the diagnosis was written."""
     try:
-        diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
+        diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha,
+                         soundings=soundings)
     except DIAGNOSIS_FAULTS as exc:
         why = scrub_paths(f"{type(exc).__name__}: {exc}")
         log.warning("diagnosis failed; products kept", extra={"job_id": c.job_id,

@@ -147,9 +147,32 @@ def write_html(doc: dict, folder: Path) -> Path:
     return path
 
 
+def radiosonde_before_after(chain, config: AircraftConfig, final_model: dict | None,
+                            soundings: list) -> dict:
+    """The radiosonde comparison of the flight as configured ("before") and with the effects
+    the loop added ("after"): on real data the independent check of what the loop changed."""
+    import copy
+
+    from processing.radiosonde import radiosonde_stage
+
+    out = {}
+    for label, model in (("before", config.model), ("after", final_model or config.model)):
+        cfg = copy.deepcopy(config)
+        cfg.model = dict(model)
+        state = chain.run(cfg).extra["state"]
+        state.soundings = list(soundings)
+        radiosonde_stage(state)
+        out[label] = state.report["radiosonde"]
+    return out
+
+
 def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
-                    folder: Path, alpha: float = 0.01, candidates=None, chain=None) -> dict:
-    """The loop on one flight; writes diagnosis.json, report.html and figures."""
+                    folder: Path, alpha: float = 0.01, candidates=None, chain=None,
+                    soundings: list | None = None) -> dict:
+    """The loop on one flight; writes diagnosis.json, report.html and figures.
+
+    With ``soundings`` the document also holds the radiosonde comparison before and after
+    (``radiosonde``; see :func:`radiosonde_before_after`)."""
     chain = chain or FlightChain(flight, truth)
     folder.mkdir(parents=True, exist_ok=True)
     figures = []
@@ -159,6 +182,9 @@ def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
         _figure(before, after, it, figures[-1])
 
     doc = closed_loop(chain, config, candidates or catalogue(), alpha=alpha, on_iteration=draw)
+    if soundings:
+        doc["radiosonde"] = radiosonde_before_after(chain, config, doc.get("final_model"),
+                                                    soundings)
     doc = {"flight_id": flight.flight_id, "processing_version": PROCESSING_VERSION,
            "truth_available": truth is not None, "chain_runs": chain.runs, **doc}
     write_json_atomic(_clean(doc), folder / "diagnosis.json")
@@ -181,7 +207,8 @@ def _clean(obj):
     return obj
 
 
-def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0.01) -> list:
+def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0.01,
+                     soundings: list | None = None) -> list:
     """The loop on each flight that ``processing.pipeline.process`` wrote, into its folder
     (``diagnosis.json``, ``report.html``, figures), as the worker job runs it."""
     by_id = {f.flight_id: f for f in ingested.flights}
@@ -189,12 +216,13 @@ def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0
     for out in outputs:
         flight = by_id.get(out.flight_id)
         if flight is not None:
-            docs.append(diagnose_flight(flight, config, None, out.folder, alpha))
+            docs.append(diagnose_flight(flight, config, None, out.folder, alpha,
+                                        soundings=soundings))
     return docs
 
 
 def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
-             alpha: float = 0.01) -> list[dict]:
+             alpha: float = 0.01, soundings: list | None = None) -> list[dict]:
     """Run the loop on every flight of an input (see module docstring)."""
     cfg = (reference_aircraft() if aircraft is None else
            aircraft if isinstance(aircraft, AircraftConfig) else load_aircraft(aircraft))
@@ -204,5 +232,5 @@ def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
         truth = find_truth(input_paths, flight.flight_id, truth_dir)
         log.info("diagnosing", extra={"flight": flight.flight_id, "truth": truth is not None})
         docs.append(diagnose_flight(flight, cfg, truth, Path(report_dir) / flight.flight_id,
-                                    alpha))
+                                    alpha, soundings=soundings))
     return docs
