@@ -158,7 +158,11 @@ def kill_once(stack, dumps, rng) -> tuple[float, str]:
     time.sleep(rng.uniform(0.0, 0.5))
     stack.kill("worker")
     t0 = time.monotonic()
+    with session_scope(stack.settings.catalog) as s:
+        at_kill = s.get(Job, job.id)
     stack.start("worker")
+    if at_kill.state != "running":  # it finished before the kill landed: no recovery
+        return float("nan"), f"{job.stage} (finished before the kill)"
     while time.monotonic() - t0 < 300:
         with session_scope(stack.settings.catalog) as s:
             now = s.get(Job, job.id)

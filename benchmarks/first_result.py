@@ -1,7 +1,10 @@
 """Time from ``flightmet up`` on an empty data folder to the sample flight's first result.
 
 Prints the seconds to: the API answering, the sample job queued, the flight listed with a
-result (products readable). Run: ``python benchmarks/first_result.py [--keep DIR]``.
+result (products readable). ``--cold`` points numba's cache at an empty folder (as after a
+fresh install); ``--prepare`` first runs the install step of deploy/demo.sh
+(``flightmet up --prepare``) and prints its time.
+Run: ``python benchmarks/first_result.py --cold --prepare``.
 """
 
 from __future__ import annotations
@@ -35,10 +38,19 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", help="data folder (default: a new temporary one)")
     p.add_argument("--timeout", type=float, default=900.0)
+    p.add_argument("--cold", action="store_true", help="an empty numba cache")
+    p.add_argument("--prepare", action="store_true", help="run the install step first")
     args = p.parse_args()
     data = Path(args.data or tempfile.mkdtemp(prefix="flightmet-first-"))
     port = free_port()
     env = {**os.environ, "FLIGHTMET_QUEUE": f"flightmet-{uuid.uuid4().hex[:8]}"}
+    if args.cold:
+        env["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="flightmet-numba-")
+    if args.prepare:
+        t = time.monotonic()
+        subprocess.run([sys.executable, "-m", "service.cli", "up", "--prepare", "--data",
+                        str(data)], cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
+        print(f"install_step_s: {time.monotonic() - t:.1f}")
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "up", "--data", str(data),
                              "--port", str(port)], cwd=ROOT, env=env, text=True,

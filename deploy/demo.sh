@@ -7,4 +7,7 @@ cd "$(dirname "$0")/.."
   | grep -v '^WARNING: Location' || true
 # The service on one machine with no external services (SQLite catalog, embedded broker,
 # local files), a sample simulated flight loaded; Ctrl-C stops it.
+# Install time: the sample drive and the chain's compiled code are built once here, so the
+# first start shows its first result within seconds.
+.venv/bin/flightmet up --prepare "$@"
 exec .venv/bin/flightmet up "$@"

@@ -132,8 +132,12 @@ def _settings(args):
 
 def cmd_up(args) -> int:
     """API, worker and beat on this machine with no external services."""
-    from service.up import run
+    from service.up import prepare_sample, run
 
+    if args.prepare:
+        seconds = prepare_sample(_settings(args))
+        print(f"flightmet up: sample flight and compiled code ready in {seconds:.0f} s")
+        return 0
     return run(_settings(args), sample=not args.no_sample)
 
 
@@ -198,6 +202,8 @@ def _add_service_commands(sub) -> None:
     u.add_argument("--port", type=int)
     u.add_argument("--data", help="data folder (catalog, broker, storage)")
     u.add_argument("--no-sample", action="store_true", help="do not load the sample flight")
+    u.add_argument("--prepare", action="store_true",
+                   help="only build the sample flight and the compiled code (install time)")
     u.set_defaults(func=cmd_up)
 
     t = sub.add_parser("token", help="API tokens")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -99,31 +100,61 @@ def first_token(settings: Settings) -> str | None:
     return create_token(settings.catalog, "admin", "first start")
 
 
-def sample_upload(ctx: app_logic.Context) -> dict | None:
-    """Simulate the 'short' scenario and upload it, when the catalog holds no dump yet."""
-    with session_scope(ctx.catalog) as s:
-        if s.scalar(select(func.count()).select_from(Dump)):
-            return None
+def sample_files(settings: Settings) -> tuple[Path, str] | None:
+    """The sample drive (the 'short' scenario, seed 1) zipped, and its aircraft.toml text;
+    simulated once into ``data_dir/sample`` and kept there."""
     from processing.errors import BadInput
     from processing.simulation.run import simulate
 
-    with tempfile.TemporaryDirectory(dir=ctx.settings.work_dir) as tmp:
-        tmp = Path(tmp)
+    folder = settings.data_dir / "sample"
+    archive, aircraft = folder / "sample-short-1.zip", folder / "aircraft.toml"
+    if not archive.exists():
+        tmp = Path(tempfile.mkdtemp(dir=settings.work_dir))
         try:
             simulate("short", 1, tmp / "sim")
         except (BadInput, ValueError, OSError) as exc:
             log.warning("no sample flight: the simulator failed", extra={"error": str(exc)})
             return None
-        archive = app_logic.upload_path(ctx, "sample-short-1.zip")
-        archive.parent.mkdir(parents=True)
-        zip_folder(tmp / "sim" / "drive", archive)
-        sha, size = file_sha256_and_size(archive)
-        aircraft = (tmp / "sim" / "aircraft.toml").read_text()
-        try:
-            return app_logic.accept_upload(ctx, archive, sha, size, archive.name, aircraft,
-                                           False, None)
-        finally:
-            app_logic.discard_upload(archive)
+        folder.mkdir(parents=True, exist_ok=True)
+        zip_folder(tmp / "sim" / "drive", tmp / archive.name)
+        os.replace(tmp / "sim" / "aircraft.toml", aircraft)
+        os.replace(tmp / archive.name, archive)
+        shutil.rmtree(tmp, ignore_errors=True)
+    return archive, aircraft.read_text()
+
+
+def prepare_sample(settings: Settings) -> float:
+    """What the first start needs, built ahead (at install): the sample drive, and the
+    chain's compiled code (numba's on-disk cache) from one run of the chain over it.
+    Returns the seconds it took."""
+    from processing.pipeline import process
+
+    t0 = time.perf_counter()
+    prepare(settings)
+    files = sample_files(settings)
+    if files is not None:
+        with tempfile.TemporaryDirectory(dir=settings.work_dir) as out:
+            process([files[0]], out, aircraft=app_logic.parse_aircraft_text(files[1]))
+    return time.perf_counter() - t0
+
+
+def sample_upload(ctx: app_logic.Context) -> dict | None:
+    """Upload the sample flight, when the catalog holds no dump yet."""
+    with session_scope(ctx.catalog) as s:
+        if s.scalar(select(func.count()).select_from(Dump)):
+            return None
+    files = sample_files(ctx.settings)
+    if files is None:
+        return None
+    archive = app_logic.upload_path(ctx, files[0].name)
+    archive.parent.mkdir(parents=True)
+    shutil.copyfile(files[0], archive)
+    sha, size = file_sha256_and_size(archive)
+    try:
+        return app_logic.accept_upload(ctx, archive, sha, size, archive.name, files[1],
+                                       False, None)
+    finally:
+        app_logic.discard_upload(archive)
 
 
 def zip_folder(folder: Path, archive: Path) -> None:
