@@ -385,7 +385,7 @@ def _router(ctx: app_logic.Context) -> APIRouter:
                 processing_version: str | None = None,
                 copies: Annotated[bool, Query(description="every copy of each flight, not "
                                                           "only the primary")] = False,
-                limit: Limit = 100, offset: Offset = 0):
+                limit: Limit = 1000, offset: Offset = 0):
         """Flights with their state, date and processing version, one page of them."""
         return app_logic.list_flights(ctx, date_from, date_to, aircraft, state,
                                       processing_version, limit, offset, copies)
@@ -443,7 +443,7 @@ Start = Annotated[str | None, Query(
     description="inclusive: GPS seconds or ISO 8601 UTC (2026-04-30T02:00:00Z)")]
 End = Annotated[str | None, Query(
     description="exclusive: GPS seconds or ISO 8601 UTC (2026-04-30T02:10:00Z)")]
-Limit = Annotated[int, Query(ge=1, le=1000, description="items per page")]
+Limit = Annotated[int, Query(ge=1, le=10000, description="items per page")]
 Offset = Annotated[int, Query(ge=0, le=2**31, description="items to skip")]
 TOML_DOC = {"requestBody": {"required": True, "content": {
     "text/plain": {"schema": {"type": "string", "description": "aircraft.toml (any "

@@ -455,7 +455,7 @@ def page(total: int, offset: int, items: list, limit: int) -> dict:
 
 def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None = None,
                  aircraft: str | None = None, state: str | None = None,
-                 processing_version: str | None = None, limit: int = 100, offset: int = 0,
+                 processing_version: str | None = None, limit: int = 1000, offset: int = 0,
                  copies: bool = False) -> dict:
     """Flights (one per group, or every copy with ``copies``), filtered, one page of them."""
     d0, d1 = _parse_date(date_from, "date_from"), _parse_date(date_to, "date_to")
