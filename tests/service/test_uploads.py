@@ -172,7 +172,10 @@ def test_oversized_streamed_body_is_413_and_nothing_is_kept(live):
 
 def raw_request(live, head: bytes) -> str:
     with socket.create_connection((live.settings.host, live.settings.port), timeout=10) as s:
-        s.sendall(head)
+        try:
+            s.sendall(head)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the server answered and closed before reading it all
         reply = b""
         while chunk := s.recv(65536):
             reply += chunk
@@ -181,7 +184,8 @@ def raw_request(live, head: bytes) -> str:
 
 @pytest.mark.parametrize("header", [b"Content-Length: abc", b"Content-Length: -1",
                                     b"Content-Length: 1, 2", b"Transfer-Encoding: bogus",
-                                    b"Bad Header Without Colon", b"X-\x01: control"])
+                                    b"Bad Header Without Colon", b"X-\x01: control",
+                                    b"X-Huge: " + b"h" * 40_000])
 def test_malformed_headers_are_400_in_the_error_schema(live, header):
     reply = raw_request(live, b"POST /api/v1/uploads HTTP/1.1\r\nHost: x\r\n" + header +
                         b"\r\n\r\n")
