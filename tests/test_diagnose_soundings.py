@@ -8,13 +8,11 @@ from __future__ import annotations
 import copy
 from types import SimpleNamespace
 
-from processing.config import reference_aircraft
 from processing.diagnostics.run import radiosonde_before_after
 from processing.ingest.flights import Flight
 from processing.pipeline import FlightState
-from processing.soundings import read_sounding
 from processing.temperature import temperature_stage
-from tests.test_radiosonde import BOI_CSV, BOI_LIST, _data, _descent_from_sounding, gps_seconds
+from tests.test_radiosonde import boise_descent
 
 
 class TemperatureChain:
@@ -31,13 +29,7 @@ class TemperatureChain:
 
 
 def test_radiosonde_comparison_before_and_after_the_added_effect():
-    reference = read_sounding(_data(BOI_LIST))[0]
-    source = read_sounding(_data(BOI_CSV))[0]
-    launch = gps_seconds(reference.launch_time)
-    adp, gps, _ = _descent_from_sounding(source, launch - 900.0, reference.lat_deg + 0.1,
-                                         reference.lon_deg)
-    cfg = reference_aircraft()
-    cfg.temperature.lambda_e, cfg.temperature.alpha_housing = 0.0155, 0.369
+    reference, adp, gps, cfg = boise_descent()
     final_model = dict(cfg.model)
     cfg.model = {**cfg.model, "housing_lag": False}
     chain = TemperatureChain(Flight("boi", [], {"adp": adp, "gps1": gps}))

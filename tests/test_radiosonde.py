@@ -112,6 +112,19 @@ def _descent_from_sounding(source: Sounding, launch_gps_s: float, lat: float, lo
     return adp, gps, air_k - 273.15
 
 
+def boise_descent():
+    """The Boise TEXT:LIST sounding, a descent through the TEXT:CSV copy's atmosphere 11 km
+    from it (ADP and GPS streams), and the configuration with the paper's housing lag."""
+    reference = read_sounding(_data(BOI_LIST))[0]
+    source = read_sounding(_data(BOI_CSV))[0]
+    launch = gps_seconds(reference.launch_time)
+    adp, gps, _ = _descent_from_sounding(source, launch - 900.0, reference.lat_deg + 0.1,
+                                         reference.lon_deg)
+    cfg = reference_aircraft()
+    cfg.temperature.lambda_e, cfg.temperature.alpha_housing = 0.0155, 0.369
+    return reference, adp, gps, cfg
+
+
 def test_real_sounding_descent_bias_before_and_after():
     """The TEXT:LIST Boise sounding as the reference, an aircraft descent built from the
     TEXT:CSV copy of the same ascent with the lag applied.
@@ -124,13 +137,7 @@ def test_real_sounding_descent_bias_before_and_after():
     sounding copies differ by rounding and level selection, 0.05 K, and the band limit at
     the sounding's kinks).
     """
-    reference = read_sounding(_data(BOI_LIST))[0]
-    source = read_sounding(_data(BOI_CSV))[0]
-    launch = gps_seconds(reference.launch_time)
-    adp, gps, air_c = _descent_from_sounding(source, launch - 900.0, reference.lat_deg + 0.1,
-                                             reference.lon_deg)
-    cfg = reference_aircraft()
-    cfg.temperature.lambda_e, cfg.temperature.alpha_housing = 0.0155, 0.369
+    reference, adp, gps, cfg = boise_descent()
     state = FlightState(Flight("boi", [], {"adp": adp, "gps1": gps}), cfg, [reference])
     temperature_stage(state)
     radiosonde_stage(state)
