@@ -78,7 +78,10 @@ class PrivateRabbit:
         self.port, self.dir = free_port(), root / "rabbit"
         self.node = f"fm{uuid.uuid4().hex[:6]}@localhost"
         (self.dir / "mnesia").mkdir(parents=True)
+        (self.dir / "log").mkdir()
         (self.dir / "plugins").write_text("[].\n")
+        for p in (self.dir, self.dir / "mnesia", self.dir / "log", self.dir / "plugins"):
+            shutil.chown(p, "rabbitmq", "rabbitmq")  # rabbitmq-server drops to that user
         self.env = {**os.environ, "RABBITMQ_NODENAME": self.node,
                     "RABBITMQ_NODE_PORT": str(self.port),
                     "RABBITMQ_DIST_PORT": str(free_port()),
@@ -243,11 +246,17 @@ def run_broker(kind: str, root: Path, kills: int, seed: int) -> dict:
     pg = PrivatePostgres(root)
     broker = (PrivateRedis if kind == "redis" else PrivateRabbit)(root)
     pg.start()
-    broker.start()
+    try:
+        broker.start()
+    except Exception:
+        pg.stop()
+        raise
     dumps = [busgen_dump(root / f"d{i}" / "04300200.BLF", seconds=20, seed=100 + i)
              for i in range(4)]
+    # Kills are deliberate here, and each kills both jobs of the 2-process worker: a job
+    # may die many times, which production's max_attempts (3) would end as worker_lost.
     stack = make_stack(root / "data", catalog_url=pg.url, broker_url=broker.url,
-                       job_pause_s=0.3, requeue_queued_after_s=5.0)
+                       job_pause_s=0.3, requeue_queued_after_s=5.0, max_attempts=50)
     uploaded = set()
     rec = {"kill": [], "broker_restart": [], "catalog_restart": []}
     stages = []
