@@ -123,6 +123,20 @@ class PrivatePostgres:
         self._pg("pg_ctl", "-D", str(self.dir), "-m", "fast", "-w", "stop")
 
 
+EXITS = {"worker": 0}
+
+
+def supervise(stack) -> None:
+    """Start the worker again when it exited by itself (as ``flightmet up`` or systemd's
+    Restart= would); counted, since an exit is itself a fault to report."""
+    p = stack.procs.get("worker")
+    if p is not None and p.poll() is not None:
+        EXITS["worker"] += 1
+        print(f"  worker exited by itself (status {p.returncode}); started again", flush=True)
+        stack.procs.pop("worker")
+        stack.start("worker")
+
+
 def jobs_now(stack) -> list[Job]:
     try:
         with session_scope(stack.settings.catalog) as s:
@@ -133,6 +147,7 @@ def jobs_now(stack) -> list[Job]:
 
 def feed(stack, dumps: list[Path], rng: random.Random, keep: int = 2) -> None:
     """Keep at least ``keep`` jobs queued or running (forced reprocessing of a dump)."""
+    supervise(stack)
     active = [j for j in jobs_now(stack) if j.state in ("queued", "running")]
     for _ in range(keep - len(active)):
         r = stack.upload(rng.choice(dumps), reprocess="true")
@@ -190,6 +205,7 @@ def restart_once(stack, service, dumps, rng) -> float:
     dispose_all()
     seen = {j.id: (j.progress, j.state) for j in jobs_now(stack)}
     while time.monotonic() - t0 < 600:
+        supervise(stack)
         now = {j.id: (j.progress, j.state) for j in jobs_now(stack)}
         if now and any(seen.get(k) != v for k, v in now.items()):
             return time.monotonic() - t0
@@ -277,6 +293,7 @@ def run_broker(kind: str, root: Path, kills: int, seed: int) -> dict:
         deadline = time.monotonic() + 900
         while any(j.state in ("queued", "running") for j in jobs_now(stack)) \
                 and time.monotonic() < deadline:
+            supervise(stack)
             time.sleep(1.0)
         counts = audit(stack, uploaded)
     finally:
@@ -284,6 +301,8 @@ def run_broker(kind: str, root: Path, kills: int, seed: int) -> dict:
         broker.stop()
         pg.stop()
         dispose_all()
+    counts["worker_exits_by_itself"] = EXITS["worker"]
+    EXITS["worker"] = 0
     return {"counts": counts, "recovery_s": rec, "kill_stages": stages}
 
 

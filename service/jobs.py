@@ -597,7 +597,10 @@ def run_job(ctx: Context, job_id: str) -> str:
     """Claim and run a job; returns its final state. Transient faults raise ``Transient``."""
     from celery.exceptions import SoftTimeLimitExceeded
 
-    c = claim(ctx, job_id)
+    try:
+        c = claim(ctx, job_id)
+    except OperationalError as exc:  # the catalog is restarting: the task retries
+        raise Transient(f"catalog unavailable while claiming: {type(exc).__name__}") from exc
     if c is None:
         return "skipped"
     beat = Heartbeat(ctx, c)
