@@ -646,6 +646,9 @@ def broker_queue_length(ctx: Context) -> int | None:
             return conn.default_channel.queue_declare(ctx.settings.queue, passive=True
                                                       ).message_count
     except Exception as exc:  # noqa: BLE001 - any broker fault means "unknown"
+        if "NOT_FOUND" in str(exc) or type(exc).__name__ == "NotFound":
+            # No such queue (a broker restarted without persistence): nothing waits in it.
+            return 0
         log.info("broker queue length unknown", extra={"error": str(exc)})
         return None
 

@@ -124,3 +124,20 @@ def test_a_job_whose_worker_process_died_is_taken_over_at_once(tmp_path):
     assert out["requeued"] == [up["job_id"]]
     second = jobs.claim(api.ctx, up["job_id"])
     assert second is not None and second.attempt == first.attempt + 1 == 2
+
+
+def test_a_queue_the_broker_lost_counts_as_empty(tmp_path):
+    """Redis restarted without persistence forgets the queue: its jobs must be re-sent, so a
+    missing queue reads as 0 waiting messages, not as "unknown"."""
+    import uuid
+
+    from service.app_logic import Context
+    from service.settings import Settings
+    from tests.service.conftest import REDIS_URL, require_services
+    from tests.service.test_scale_out import AMQP_URL, require_rabbitmq
+
+    require_services()
+    require_rabbitmq()
+    for url in (REDIS_URL, AMQP_URL):
+        s = Settings(data_dir=tmp_path, broker_url=url, queue=f"gone-{uuid.uuid4().hex[:8]}")
+        assert jobs.broker_queue_length(Context(s)) == 0, url
