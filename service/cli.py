@@ -75,9 +75,11 @@ def stage_summary(stages: dict) -> str:
 
 def cmd_diagnose(args) -> int:
     from processing.diagnostics.run import diagnose
+    from processing.soundings import read_sounding
 
+    soundings = [s for path in args.sounding for s in read_sounding(path)]
     for doc in diagnose(args.input, args.report, aircraft=args.aircraft,
-                        truth_dir=args.truth, alpha=args.alpha):
+                        truth_dir=args.truth, alpha=args.alpha, soundings=soundings):
         added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
         print(f"{doc['flight_id']}: {added or 'no effect added'}; "
               f"unexplained: {len(doc['unexplained'])} stream(s)")
@@ -150,18 +152,50 @@ def _settings(args):
 
 def cmd_up(args) -> int:
     """API, worker and beat on this machine with no external services."""
-    from service.up import run
+    from service.up import prepare_sample, run
 
+    if args.prepare:
+        seconds = prepare_sample(_settings(args))
+        print(f"flightmet up: sample flight and compiled code ready in {seconds:.0f} s")
+        return 0
     return run(_settings(args), sample=not args.no_sample)
+
+
+def _existing_catalog(args) -> str:
+    """The catalog URL of an existing installation, or ServiceError saying why not."""
+    from service.catalog.db import CatalogUnavailable, require_catalog
+    from service.errors import ServiceError
+
+    url = _settings(args).catalog
+    try:
+        require_catalog(url)
+    except CatalogUnavailable as exc:
+        raise ServiceError(str(exc)) from exc
+    return url
 
 
 def cmd_token_create(args) -> int:
     from service.auth import create_token
-    from service.catalog.db import migrate
 
-    settings = _settings(args)
-    migrate(settings.catalog)
-    print(create_token(settings.catalog, args.role, args.name))
+    print(create_token(_existing_catalog(args), args.role, args.name))
+    return 0
+
+
+def cmd_token_list(args) -> int:
+    from service.auth import list_tokens
+
+    for t in list_tokens(_existing_catalog(args)):
+        state = f"revoked {t['revoked_at']:%Y-%m-%d %H:%M}" if t["revoked_at"] else "active"
+        print(f"{t['id']:>5}  {t['role']:<8}  {state:<24}  {t['created_at']:%Y-%m-%d}  "
+              f"{t['name']}")
+    return 0
+
+
+def cmd_token_revoke(args) -> int:
+    from service.auth import revoke_token
+
+    t = revoke_token(_existing_catalog(args), args.id)
+    print(f"token {t['id']} ({t['role']}, {t['name'] or 'no name'}) revoked")
     return 0
 
 
@@ -188,6 +222,8 @@ def _add_service_commands(sub) -> None:
     u.add_argument("--port", type=int)
     u.add_argument("--data", help="data folder (catalog, broker, storage)")
     u.add_argument("--no-sample", action="store_true", help="do not load the sample flight")
+    u.add_argument("--prepare", action="store_true",
+                   help="only build the sample flight and the compiled code (install time)")
     u.set_defaults(func=cmd_up)
 
     t = sub.add_parser("token", help="API tokens")
@@ -197,6 +233,13 @@ def _add_service_commands(sub) -> None:
     tc.add_argument("--name", default="", help="who or what the token is for")
     tc.add_argument("--data", help="data folder of an embedded installation")
     tc.set_defaults(func=cmd_token_create)
+    tl = tsub.add_parser("list", help="list tokens (id, role, state, name)")
+    tl.add_argument("--data", help="data folder of an embedded installation")
+    tl.set_defaults(func=cmd_token_list)
+    tr = tsub.add_parser("revoke", help="revoke a token by its id (see token list)")
+    tr.add_argument("id", type=int)
+    tr.add_argument("--data", help="data folder of an embedded installation")
+    tr.set_defaults(func=cmd_token_revoke)
 
     m = sub.add_parser("migrate", help="bring the catalog database to the newest schema")
     m.add_argument("--revision", default="head")
@@ -244,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("input", nargs="+")
     dg.add_argument("--aircraft", required=True, help="aircraft.toml")
     dg.add_argument("--report", required=True, help="report folder")
-    dg.add_argument("--sounding", action="append", default=[])
+    dg.add_argument("--sounding", action="append", default=[],
+                    help="radiosonde file(s): the report compares with them before and after")
     dg.add_argument("--truth", help="truth folder of a simulated drive (found by default)")
     dg.add_argument("--alpha", type=float, default=0.01,
                     help="false-alarm probability per iteration (default 0.01)")

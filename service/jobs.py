@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import shutil
-import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -34,10 +33,12 @@ from processing.ingest.drive import open_input
 from processing.ingest.flights import DECODER_VERSION, Flight, IngestResult, ingest
 from processing.pipeline import process
 from processing.provenance import PROCESSING_VERSION, file_sha256
-from service.app_logic import Context, dump_config, match, send_job
+from service.app_logic import Context, config_for, match, send_job
 from service.catalog.db import session_scope
 from service.catalog.models import Dump, Job, NightlyRun, Result, SoundingMatch, SoundingRow, utcnow
 from service.catalog.models import Flight as FlightRow
+from service.errors import scrub_paths
+from service.identity import flight_key, link_copies
 from service.storage import ingest_cache_key, result_key
 
 log = logging.getLogger(__name__)
@@ -61,8 +62,28 @@ class Claim:
     attempt: int
 
 
-def owner_name() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+def owner_name(ctx: Context) -> str:
+    return f"{ctx.settings.node}:{os.getpid()}"
+
+
+def owner_dead(ctx: Context, owner: str | None) -> bool:
+    """Whether ``owner`` (``host:pid:aN``) was a process of this host that no longer runs.
+
+    A job whose worker process died (SIGKILL, out of memory) is claimable at once by a
+    process on the same host (Celery redelivers a lost child's task there), without
+    waiting for its heartbeat to go stale; owners on other hosts are left to staleness.
+    """
+    host, _, rest = (owner or "").partition(":")
+    pid = rest.split(":", 1)[0]
+    if host != ctx.settings.node or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 # ------------------------------------------------------------------------------ claiming
@@ -77,10 +98,12 @@ def claim(ctx: Context, job_id: str) -> Claim | None:
             log.warning("message for an unknown job", extra={"job_id": job_id})
             return None
         attempt = job.attempts + 1
-        owner = f"{owner_name()}:a{attempt}"
+        owner = f"{owner_name(ctx)}:a{attempt}"
+        lost = (Job.state == "running") & (Job.heartbeat_at < stale)
+        if job.state == "running" and owner_dead(ctx, job.worker):
+            lost = (Job.state == "running") & (Job.worker == job.worker)
         rows = s.execute(update(Job).where(
-            Job.id == job_id, Job.attempts == attempt - 1,
-            or_(Job.state == "queued", (Job.state == "running") & (Job.heartbeat_at < stale)),
+            Job.id == job_id, Job.attempts == attempt - 1, or_(Job.state == "queued", lost),
         ).values(state="running", attempts=Job.attempts + 1, worker=owner, started_at=now,
                  heartbeat_at=now, stage="starting", progress=0.0)).rowcount
     if rows != 1:
@@ -99,11 +122,15 @@ def _owned(c: Claim):
     return (Job.id == c.job_id) & (Job.worker == c.owner) & (Job.state == "running")
 
 
-def set_progress(ctx: Context, c: Claim, fraction: float, stage: str) -> None:
+def set_progress(ctx: Context, c: Claim, fraction: float, stage: str,
+                 stages: dict | None = None) -> None:
+    """The job's overall fraction and stage (and, when given, each stage's fraction)."""
+    values = {"progress": min(max(float(fraction), 0.0), 1.0), "stage": stage[:100],
+              "heartbeat_at": utcnow()}
+    if stages is not None:
+        values["stages"] = dict(stages)
     with session_scope(ctx.catalog) as s:
-        n = s.execute(update(Job).where(_owned(c)).values(
-            progress=min(max(float(fraction), 0.0), 1.0), stage=stage[:100],
-            heartbeat_at=utcnow())).rowcount
+        n = s.execute(update(Job).where(_owned(c)).values(**values)).rowcount
     if n != 1:
         raise LostClaim(c.job_id)
 
@@ -111,7 +138,8 @@ def set_progress(ctx: Context, c: Claim, fraction: float, stage: str) -> None:
 def fail(ctx: Context, c: Claim, code: str, status: int, message: str,
          details=None) -> None:
     """Record a failed job with an error in the API's error schema."""
-    error = {"status": status, "code": code, "message": message, "details": details}
+    error = {"status": status, "code": code, "message": scrub_paths(message),
+             "details": scrub_paths(details)}
     with session_scope(ctx.catalog) as s:
         s.execute(update(Job).where(_owned(c)).values(
             state="failed", error=error, finished_at=utcnow(), stage="failed"))
@@ -225,23 +253,47 @@ def drive_listing(path: Path) -> dict | None:
 
 # ------------------------------------------------------------------------------ running
 
-def record_flights(ctx: Context, dump: Dump, cfg, result: IngestResult) -> None:
-    """Catalog rows for the flights found (times, aircraft, where they flew)."""
+def record_flights(ctx: Context, dump: Dump, cfg, result: IngestResult) -> dict[str, str]:
+    """Catalog rows for the dump's flights, linked to overlapping copies; source id -> key.
+
+    A flight already recorded for this dump keeps its key (see ``service.identity``).
+    """
+    keys = {}
+    truncated = _truncated_flights(result)
     with session_scope(ctx.catalog) as s:
         for fl in result.flights:
             r = fl.report
-            row = s.get(FlightRow, fl.flight_id) or FlightRow(id=fl.flight_id)
-            row.dump_id, row.aircraft = dump.id, cfg.name
+            row = s.scalar(select(FlightRow).where(FlightRow.dump_id == dump.id,
+                                                   FlightRow.source_flight_id == fl.flight_id))
+            if row is None:
+                key = flight_key(cfg.name, fl.flight_id, dump.id)
+                row = FlightRow(id=key, dump_id=dump.id, source_flight_id=fl.flight_id,
+                                aircraft=cfg.name, group_id=key, is_primary=1)
+                s.add(row)
             row.utc_start = dt.datetime.fromisoformat(r["utc_start"])
             row.utc_end = dt.datetime.fromisoformat(r["utc_end"])
+            row.duration_s = float(r.get("duration_s") or 0.0)
+            row.complete = int(fl.flight_id not in truncated)
             g = fl.streams.get("gps1")
             if g is not None and len(g):
                 row.lat_deg = float(np.nanmedian(g["lat_deg"]))
                 row.lon_deg = float(np.nanmedian(g["lon_deg"]))
-            s.merge(row)
+            s.flush()
+            copies = link_copies(s, row)
+            if copies:
+                log.info("flight overlaps other copies", extra={"flight_id": row.id,
+                                                                "copies": copies})
+            keys[fl.flight_id] = row.id
+    return keys
 
 
-def soundings_for(ctx: Context, flight_ids: list[str]) -> list:
+def _truncated_flights(result: IngestResult) -> set[str]:
+    """Source ids of flights with a file the reader found cut short."""
+    return {f.get("flight_id") for f in result.report.get("files", [])
+            if (f.get("reader_notes") or {}).get("truncated_bytes")}
+
+
+def soundings_for(ctx: Context, flight_ids) -> list:
     """Soundings near these flights (matched now against every stored sounding)."""
     from processing.soundings import read_sounding
 
@@ -287,20 +339,26 @@ class Published:
     documents: list[str]
 
 
-def publish(ctx: Context, c: Claim, job: Job, outputs) -> list[Published]:
-    """Put every flight's folder in storage under this attempt's own key."""
+def publish(ctx: Context, c: Claim, job: Job, outputs, keys: dict[str, str]
+            ) -> list[Published]:
+    """Put every flight's folder in storage under this attempt's own key.
+
+    ``keys`` maps the chain's flight ids to catalog keys.
+    """
     done = []
     for out in outputs:
-        key = result_key(PROCESSING_VERSION, job.config_hash, out.flight_id,
-                         f"{job.id}-a{c.attempt}")
+        fid = keys[out.flight_id]
+        key = result_key(PROCESSING_VERSION, job.config_hash, fid, f"{job.id}-a{c.attempt}")
         docs = sorted(p.stem for p in out.folder.glob("*.json"))
         ctx.storage.publish_dir(out.folder, key)
-        done.append(Published(out.flight_id, key, list(out.products), docs))
+        done.append(Published(fid, key, list(out.products), docs))
     return done
 
 
-def switch(ctx: Context, c: Claim, job: Job, published: list[Published]) -> None:
-    """One transaction: result rows, flights pointed at them, the job succeeded."""
+def switch(ctx: Context, c: Claim, job: Job, published: list[Published],
+           stages: dict | None = None, finish: bool = True) -> None:
+    """One transaction: result rows, flights pointed at them, the job succeeded (or, with
+    ``finish`` off, still running: its diagnosis follows)."""
     now = utcnow()
     with session_scope(ctx.catalog) as s:
         owned = s.scalar(select(Job).where(_owned(c)).with_for_update())
@@ -317,16 +375,53 @@ def switch(ctx: Context, c: Claim, job: Job, published: list[Published]) -> None
                 old = s.get(Result, fl.result_id)
                 old.state, old.superseded_at = "previous", now
             fl.result_id = res.id
+        owned.flights = [o.flight_id for o in published]
+        if stages is not None:
+            owned.stages = {**stages, "publishing": 1.0}
+        if finish:
+            owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
+            owned.finished_at = now
+
+
+def attach_diagnosis(ctx: Context, c: Claim, job: Job, published: list[Published],
+                     folders: dict[str, Path], stages: Stages) -> None:
+    """Each flight's folder again, now with its diagnosis, under a key of its own; one
+    transaction points the results at them and ends the job; the first folders go."""
+    moved = []
+    for pub in published:
+        key = f"{pub.key}-d"
+        docs = sorted(p.stem for p in folders[pub.flight_id].glob("*.json"))
+        ctx.storage.publish_dir(folders[pub.flight_id], key)
+        moved.append((pub, key, docs))
+    with session_scope(ctx.catalog) as s:
+        owned = s.scalar(select(Job).where(_owned(c)).with_for_update())
+        if owned is None:
+            raise LostClaim(c.job_id)
+        for pub, key, docs in moved:
+            res = s.scalar(select(Result).where(Result.job_id == job.id,
+                                                Result.flight_id == pub.flight_id))
+            res.storage_key, res.documents = key, docs
         owned.state, owned.progress, owned.stage = "succeeded", 1.0, "done"
-        owned.finished_at, owned.flights = now, [o.flight_id for o in published]
+        owned.finished_at, owned.stages = utcnow(), {**stages.done, "publishing": 1.0}
+    for pub in published:
+        ctx.storage.remove(pub.key)
+
+
+def finish(ctx: Context, c: Claim, stages: Stages) -> None:
+    """The job succeeded with what is already switched in."""
+    with session_scope(ctx.catalog) as s:
+        s.execute(update(Job).where(_owned(c)).values(
+            state="succeeded", progress=1.0, stage="done", finished_at=utcnow(),
+            stages={**stages.done, "publishing": 1.0}))
 
 
 def remove_leftovers(ctx: Context, c: Claim, job: Job, flight_ids: list[str]) -> None:
     """Folders that earlier, dead attempts of this job left under its flights."""
+    mine = (f"{job.id}-a{c.attempt}", f"{job.id}-a{c.attempt}-d")
     for fid in flight_ids:
         parent = result_key(PROCESSING_VERSION, job.config_hash, fid, "x").rsplit("/", 1)[0]
         for name in ctx.storage.list(parent):
-            if name.startswith(job.id) and name != f"{job.id}-a{c.attempt}":
+            if name.startswith(job.id) and name not in mine:
                 ctx.storage.remove(f"{parent}/{name}")
 
 
@@ -341,55 +436,171 @@ def execute(ctx: Context, c: Claim) -> None:
                 state="succeeded", progress=1.0, stage="already current", flights=done,
                 finished_at=utcnow()))
         return
-    cfg = dump_config(ctx, dump)
+    cfg = config_for(ctx, job.aircraft_sha256)
     scratch = ctx.settings.work_dir / "jobs" / f"{job.id}-a{c.attempt}"
     for old in scratch.parent.glob(f"{job.id}-a*"):
         shutil.rmtree(old, ignore_errors=True)
     scratch.mkdir(parents=True)
+    stages = Stages(ctx, c)
     try:
         local = ctx.storage.fetch(dump.storage_key, scratch / "dump" / dump.filename)
-        set_progress(ctx, c, 0.01, "ingest")
+        stages.update(0.01, "ingest", 0.0)
         try:
             ingested = ingest_with_cache(ctx, local, dump.id, cfg, scratch)
         except BadInput as exc:
-            fail(ctx, c, "bad_input", 422, str(exc), {"contents": drive_listing(local)})
+            reject(ctx, c, dump, str(exc), {"contents": drive_listing(local)})
             return
-        record_flights(ctx, dump, cfg, ingested)
-        soundings = soundings_for(ctx, [f.flight_id for f in ingested.flights])
-        progress = _progress(ctx, c)
+        stages.update(0.04, "ingest", 1.0)
+        keys = record_flights(ctx, dump, cfg, ingested)
+        soundings = soundings_for(ctx, keys.values())
         outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
-                          progress=progress, ingested=ingested)
+                          progress=stages.callback(0.05, 0.90), ingested=ingested)
+        # Products are switched in first: readers see them while the diagnosis runs.
+        stages.update(0.9, "publishing", 0.0, force=True)
+        copies = _copies(outputs, scratch / "diagnosis") if ctx.settings.diagnose else []
+        published = publish(ctx, c, job, outputs, keys)
+        switch(ctx, c, job, published, stages.done, finish=not ctx.settings.diagnose)
+        remove_leftovers(ctx, c, job, [p.flight_id for p in published])
+        if dump.state == "rejected":
+            _accept_again(ctx, dump)
         if ctx.settings.diagnose:
-            set_progress(ctx, c, 0.9, "diagnosis")
-            diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha)
-        set_progress(ctx, c, 0.99, "publishing")
-        published = publish(ctx, c, job, outputs)
-        switch(ctx, c, job, published)
-        remove_leftovers(ctx, c, job, [o.flight_id for o in outputs])
+            stages.update(0.92, "diagnosis", 0.0, force=True)
+            if diagnose_or_record(ctx, c, stages, ingested, copies, cfg, soundings):
+                folders = {keys[o.flight_id]: o.folder for o in copies}
+                attach_diagnosis(ctx, c, job, published, folders, stages)
+            else:
+                finish(ctx, c, stages)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _progress(ctx: Context, c: Claim):
-    """The pipeline's progress callback: 5 %..98 % of the job, written at most twice a second."""
-    last = {"t": 0.0, "stage": None}
+DIAGNOSIS_FAULTS = (BadInput, ArithmeticError, ValueError, np.linalg.LinAlgError,
+                    RuntimeError, KeyError, IndexError)
 
-    def callback(fraction: float, stage: str) -> None:
+
+def _copies(outputs, into: Path) -> list:
+    """The output folders copied (publishing moves them; the diagnosis writes into them)."""
+    import dataclasses
+
+    out = []
+    for o in outputs:
+        target = into / o.flight_id
+        shutil.copytree(o.folder, target)
+        out.append(dataclasses.replace(o, folder=target))
+    return out
+
+
+def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs, cfg,
+                       soundings: list | None = None) -> bool:
+    """Run the closed loop; a failure of it marks the diagnosis failed, not the products.
+
+    Returns whether the diagnosis was written."""
+    try:
+        diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha,
+                         soundings=soundings)
+    except DIAGNOSIS_FAULTS as exc:
+        why = scrub_paths(f"{type(exc).__name__}: {exc}")
+        log.warning("diagnosis failed; products kept", extra={"job_id": c.job_id,
+                                                              "error": why})
+        stages.failed["diagnosis"] = why
+        return False
+    stages.update(0.98, "diagnosis", 1.0, force=True)
+    return True
+
+
+class Stages:
+    """A job's progress: the overall fraction, the running stage, each stage's fraction.
+
+    Written to the catalog at every change of stage and at most twice a second otherwise.
+    """
+
+    def __init__(self, ctx: Context, c: Claim):
+        self.ctx, self.claim = ctx, c
+        self.fractions: dict[str, float] = {}
+        self.failed: dict[str, str] = {}
+        self._last = {"t": 0.0, "stage": None}
+
+    def update(self, overall: float, stage: str, fraction: float, force: bool = False) -> None:
+        for name in self.fractions:
+            if name != stage:
+                self.fractions[name] = 1.0
+        self.fractions[stage] = round(float(fraction), 3)
         now = time.monotonic()
-        if stage != last["stage"] or now - last["t"] > 0.5:
-            set_progress(ctx, c, 0.05 + 0.93 * fraction, stage)
-            last.update(t=now, stage=stage)
-        if ctx.settings.job_pause_s:
-            time.sleep(ctx.settings.job_pause_s)
+        if force or stage != self._last["stage"] or now - self._last["t"] > 0.5:
+            set_progress(self.ctx, self.claim, overall, stage, self.done)
+            self._last.update(t=now, stage=stage)
 
-    return callback
+    @property
+    def done(self) -> dict:
+        """Each stage's fraction, or "failed: <why>" for a stage that failed."""
+        return {**self.fractions, **{k: f"failed: {v}" for k, v in self.failed.items()}}
+
+    def callback(self, lo: float, hi: float):
+        """The pipeline's progress callback, mapped onto ``lo..hi`` of the job.
+
+        The pipeline reports the fraction of one flight's chain (``(k + f) / n`` for stage
+        ``k`` of ``n``, ``f`` that stage's own fraction), so ``f`` is the remainder.
+        """
+        names = _stage_names()
+        pause = self.ctx.settings.job_pause_s
+
+        def cb(fraction: float, stage: str) -> None:
+            within = 1.0 if stage not in names else (fraction * len(names)) % 1.0
+            self.update(lo + (hi - lo) * fraction, stage, within)
+            if pause:
+                time.sleep(pause)
+
+        return cb
+
+
+def _stage_names() -> list[str]:
+    from processing.pipeline import default_stages
+
+    return [n for n, _ in default_stages()]
+
+
+def reject(ctx: Context, c: Claim, dump: Dump, reason: str, details: dict) -> None:
+    """Fail the job (the dump is at fault) and move the dump out of the store, flagged.
+
+    A rejected dump stays in the catalog with the reason and is tried again only under a
+    new processing version.
+    """
+    fail(ctx, c, "bad_input", 422, reason, details)
+    target = dump.storage_key
+    if target.startswith("dumps/"):
+        target = "rejected/" + target.split("/", 1)[1]
+        _move_folder(ctx, dump.storage_key, target)
+    with session_scope(ctx.catalog) as s:
+        row = s.get(Dump, dump.id)
+        row.state, row.storage_key = "rejected", target
+        row.rejected = {"reason": scrub_paths(reason), "job_id": c.job_id,
+                        "processing_version": PROCESSING_VERSION,
+                        "at": utcnow().isoformat()}
+    log.warning("dump rejected", extra={"dump_id": dump.id, "reason": scrub_paths(reason)})
+
+
+def _move_folder(ctx: Context, key: str, target: str) -> None:
+    """Move the folder holding ``key`` (a dump's ``<prefix>/<sha256>/``) to ``target``'s."""
+    ctx.storage.move(key.rsplit("/", 1)[0], target.rsplit("/", 1)[0])
+
+
+def _accept_again(ctx: Context, dump: Dump) -> None:
+    """A rejected dump that a newer version could read goes back into the store."""
+    target = "dumps/" + dump.storage_key.split("/", 1)[1]
+    _move_folder(ctx, dump.storage_key, target)
+    with session_scope(ctx.catalog) as s:
+        row = s.get(Dump, dump.id)
+        row.state, row.storage_key, row.rejected = "accepted", target, None
 
 
 def run_job(ctx: Context, job_id: str) -> str:
     """Claim and run a job; returns its final state. Transient faults raise ``Transient``."""
     from celery.exceptions import SoftTimeLimitExceeded
 
-    c = claim(ctx, job_id)
+    try:
+        c = claim(ctx, job_id)
+    except OperationalError as exc:  # the catalog is restarting: the task retries
+        raise Transient(f"catalog unavailable while claiming: {type(exc).__name__}") from exc
     if c is None:
         return "skipped"
     beat = Heartbeat(ctx, c)
@@ -435,6 +646,9 @@ def broker_queue_length(ctx: Context) -> int | None:
             return conn.default_channel.queue_declare(ctx.settings.queue, passive=True
                                                       ).message_count
     except Exception as exc:  # noqa: BLE001 - any broker fault means "unknown"
+        if "NOT_FOUND" in str(exc) or type(exc).__name__ == "NotFound":
+            # No such queue (a broker restarted without persistence): nothing waits in it.
+            return 0
         log.info("broker queue length unknown", extra={"error": str(exc)})
         return None
 
@@ -445,8 +659,9 @@ def reap(ctx: Context) -> dict:
     stale = now - dt.timedelta(seconds=ctx.settings.stale_after_s)
     requeue, failed = [], []
     with session_scope(ctx.catalog) as s:
-        for job in s.scalars(select(Job).where(Job.state == "running",
-                                               Job.heartbeat_at < stale)):
+        for job in s.scalars(select(Job).where(Job.state == "running")):
+            if job.heartbeat_at >= stale and not owner_dead(ctx, job.worker):
+                continue
             if job.attempts >= ctx.settings.max_attempts:
                 job.state, job.finished_at, job.stage = "failed", now, "failed"
                 job.error = {"status": 500, "code": "worker_lost", "details": None,
@@ -454,7 +669,7 @@ def reap(ctx: Context) -> dict:
                 failed.append(job.id)
             else:
                 job.state, job.worker = "queued", None
-                job.stage = "re-queued: its worker stopped beating"
+                job.stage = "re-queued: its worker died or stopped beating"
                 requeue.append(job.id)
     lost = _lost_queued(ctx, now)
     for job_id in requeue + lost:

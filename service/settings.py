@@ -47,9 +47,11 @@ class Settings(BaseSettings):
     broker_visibility_timeout_s: int = 4000
     max_attempts: int = 3
     retry_backoff_s: float = 5.0
-    heartbeat_s: float = 10.0
-    stale_after_s: float = 60.0
-    reaper_period_s: float = 30.0
+    heartbeat_s: float = 5.0
+    #: a job's worker on another host counts as lost after this long without a heartbeat
+    #: (on the reaper's own host a dead worker process is seen at the next reaper run)
+    stale_after_s: float = 20.0
+    reaper_period_s: float = 5.0
     requeue_queued_after_s: float = 300.0
     job_pause_s: float = Field(0.0, description="pause after each stage (fault drills only)")
 
@@ -67,6 +69,8 @@ class Settings(BaseSettings):
                                        "<data>/session.key); the same on every API host")
     session_max_age_s: int = Field(8 * 3600, gt=0, description="web sign-in lifetime")
 
+    node_name: str | None = Field(None, description="this host's name in job owners "
+                                                    "(default: the host name)")
     host: str = "127.0.0.1"
     port: int = 8000
     log_level: str = "INFO"
@@ -112,9 +116,28 @@ class Settings(BaseSettings):
         """Local scratch space (uploads in flight, unpacking, processing before publish)."""
         return self.data_dir / "work"
 
+    @property
+    def node(self) -> str:
+        """This host's name as job owners record it."""
+        import socket
+
+        return self.node_name or socket.gethostname()
+
+    @property
+    def tmp_dir(self) -> Path:
+        """Where archives are unpacked and temporary files go: inside the data folder."""
+        return self.work_dir / "tmp"
+
+    def use_tmp_dir(self) -> None:
+        """Make this process's temporary files (``tempfile``) go to ``tmp_dir``."""
+        import tempfile
+
+        self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        tempfile.tempdir = str(self.tmp_dir)
+
     def child_env(self) -> dict[str, str]:
         """These settings as environment variables, for processes this one starts."""
-        out = {}
+        out = {"TMPDIR": str(self.tmp_dir)}
         for name, value in self.model_dump(exclude_none=True).items():
             out[f"FLIGHTMET_{name.upper()}"] = str(value)
         return out

@@ -98,6 +98,12 @@ def _clock_offset(cfg, fixes, pass1) -> tuple[dict, object]:
     return clock, (on_imu_axis(fixes, table, clock["delta_s"]) if clock["applied"] else fixes)
 
 
+def _done(state, fraction: float) -> None:
+    """Tell the pipeline how far through navigation the flight is (for job progress)."""
+    if getattr(state, "stage_progress", None) is not None:
+        state.stage_progress(fraction)
+
+
 def run_navigation(state, options: Filter1Options | None = None,
                    use_filter2: bool = True) -> tuple[Filter1Result, Filter1Result, dict]:
     """Passes 1-4 on a FlightState; returns (final forward pass, smoothed, notes)."""
@@ -116,7 +122,9 @@ def run_navigation(state, options: Filter1Options | None = None,
         pass1 = run_filter1(inputs, cfg, None, opts)
         inputs, notes["antenna_flex"] = _antenna_flex(state, inputs, pass1, opts)
         opts = _after_antenna_flex(opts, notes["antenna_flex"])
+        _done(state, 0.3)
         f2, why = _filter2(state, pass1)
+        _done(state, 0.5)
         if f2 is None:
             notes["filter2"] = why
             stage_health.skipped(state.report, "filter2", why)
@@ -150,6 +158,7 @@ def run_navigation(state, options: Filter1Options | None = None,
         final = run_filter1(inputs, cfg, fixes, opts)
     if "filter2_fallback" in notes:
         final.report["filter2_fallback"] = notes["filter2_fallback"]
+    _done(state, 0.8)
     smoothed = smooth(final)
     if notes.get("clock", {}).get("applied"):
         # What pass 2 leaves between its attitude and the fixes moved to the IMU's axis.

@@ -67,4 +67,6 @@ def add_result(api: InProc, flight_id: str, day: str, tables: dict, documents: d
                      storage_key=key, products=list(tables), documents=list(documents)))
         flight.setdefault("utc_start", utcnow())
         flight.setdefault("utc_end", utcnow())
+        flight.setdefault("source_flight_id", flight_id)
+        flight.setdefault("group_id", flight_id)
         s.add(Flight(id=flight_id, dump_id="d" * 64, aircraft="test", result_id=1, **flight))
