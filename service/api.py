@@ -72,6 +72,10 @@ class JobOut(BaseModel):
     error: dict[str, Any] | None = Field(
         description="on failure: status (4xx: the dump is at fault, 5xx: flightmet), code, "
                     "message and details (what the dump holds)")
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="a succeeded job's flights' degraded stages (with the fallback used) and "
+                    "stage warnings, one line each: 'flight: stage: status (reasons)'")
     attempts: int
     processing_version: str
     config_hash: str
@@ -216,6 +220,16 @@ class CatalogCollector:
         for state in JOB_STATES:
             g.add_metric([state], counts.get(state, 0))
         yield g
+        w = GaugeMetricFamily("flightmet_jobs_with_warnings",
+                              "succeeded jobs whose flights have a degraded stage or a warning")
+        try:
+            with session_scope(self.settings.catalog) as s:
+                n = sum(1 for ws in s.scalars(select(Job.warnings).where(
+                    Job.state == "succeeded")) if ws)
+        except OperationalError:
+            n = 0
+        w.add_metric([], n)
+        yield w
 
 
 def make_metrics(settings: Settings):

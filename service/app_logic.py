@@ -246,6 +246,7 @@ def _job_out(job: Job) -> dict:
             "progress": round(float(job.progress), 4), "stage": job.stage,
             "stages": dict(job.stages or {}), "config_version": job.config_version,
             "flights": list(job.flights or []), "error": job.error,
+            "warnings": list(job.warnings or []),
             "attempts": job.attempts, "processing_version": job.processing_version,
             "config_hash": job.config_hash, "created_at": job.created_at,
             "finished_at": job.finished_at}

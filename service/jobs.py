@@ -19,7 +19,7 @@ import os
 import shutil
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -337,6 +337,7 @@ class Published:
     key: str
     products: list[str]
     documents: list[str]
+    warnings: list[str] = field(default_factory=list)  # the chain's, "stage: ..." lines
 
 
 def publish(ctx: Context, c: Claim, job: Job, outputs, keys: dict[str, str]
@@ -351,7 +352,8 @@ def publish(ctx: Context, c: Claim, job: Job, outputs, keys: dict[str, str]
         key = result_key(PROCESSING_VERSION, job.config_hash, fid, f"{job.id}-a{c.attempt}")
         docs = sorted(p.stem for p in out.folder.glob("*.json"))
         ctx.storage.publish_dir(out.folder, key)
-        done.append(Published(fid, key, list(out.products), docs))
+        done.append(Published(fid, key, list(out.products), docs,
+                              list(out.report.get("warnings", []))))
     return done
 
 
@@ -376,6 +378,7 @@ def switch(ctx: Context, c: Claim, job: Job, published: list[Published],
                 old.state, old.superseded_at = "previous", now
             fl.result_id = res.id
         owned.flights = [o.flight_id for o in published]
+        owned.warnings = [f"{o.flight_id}: {w}" for o in published for w in o.warnings]
         if stages is not None:
             owned.stages = {**stages, "publishing": 1.0}
         if finish:

@@ -121,6 +121,8 @@ class Job(Base):
     force: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     flights: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    #: "flight: stage: status (reasons)" per degraded stage or stage warning
+    warnings: Mapped[list | None] = mapped_column(JSON, nullable=True)
     worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     enqueued_at: Mapped[dt.datetime | None] = mapped_column(nullable=True)

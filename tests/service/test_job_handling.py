@@ -141,3 +141,23 @@ def test_a_queue_the_broker_lost_counts_as_empty(tmp_path):
     for url in (REDIS_URL, AMQP_URL):
         s = Settings(data_dir=tmp_path, broker_url=url, queue=f"gone-{uuid.uuid4().hex[:8]}")
         assert jobs.broker_queue_length(Context(s)) == 0, url
+
+
+def test_a_stage_warning_reaches_the_job_and_the_metrics(tmp_path, sample):
+    """The sample flight's carrier phase has the accumulated-Doppler sign; declaring the
+    other one makes filter 2 warn (and use the data's sign): the job succeeds with the
+    warning in its resource, and /metrics counts it."""
+    api = make_inproc(tmp_path / "data")
+    toml = sample.aircraft.read_text() + "\n[gps]\nphase_sign = 1\n"
+    r = api.client.post("/api/v1/uploads",
+                        files={"file": (sample.dump.name, sample.dump.read_bytes()),
+                               "aircraft": ("aircraft.toml", toml.encode())},
+                        headers=api.headers("uploader"))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["job_id"]
+    jobs.execute(api.ctx, jobs.claim(api.ctx, job_id))
+    job = api.client.get(f"/api/v1/jobs/{job_id}", headers=api.headers("reader")).json()
+    assert job["state"] == "succeeded", job
+    assert any("filter2" in w and "phase_sign" in w for w in job["warnings"]), job
+    metrics = api.client.get("/metrics").text
+    assert "flightmet_jobs_with_warnings 1.0" in metrics
