@@ -199,6 +199,9 @@ def wind_health(state, qc: np.ndarray) -> StageHealth:
     if state.config.models("wing_flex") and "flex" not in state.products:
         h.degrade("wing flexure modelled but its stage gave no product "
                   f"({flex.get('status', 'missing')}): rigid-wing wind, QC bit 6 set")
+    nav = state.report.get("stages", {}).get("navigation", {})
+    if nav.get("status") in ("degraded", "failed"):
+        h.degrade(f"navigation {nav['status']}: {'; '.join(nav.get('reasons', []))}")
     airborne = (qc & 1) == 0
     n_bad = int(np.sum(((qc >> 8) & 1)[airborne]))
     h.checks["implausible_airborne_samples"] = n_bad

@@ -180,9 +180,48 @@ def navigation_stage(state, name: str = "navigation") -> None:
     rep["rows"] = int(len(table))
     rep.update(notes)
     state.report["navigation"] = rep
-    health = stage_health.StageHealth()
+    health = filter1_health(forward, rep)
     if "filter2_fallback" in notes:
         health.degrade(notes["filter2_fallback"])
     stage_health.record(state.report, name, health)
     log.info("navigation done", extra={"flight": state.flight.flight_id,
-                                       "epochs": rep.get("epochs")})
+                                       "epochs": rep.get("epochs"), "status": health.status})
+
+
+#: What an IMU of this class and a GPS receiver can do; beyond it filter 1 has diverged.
+PLAUSIBLE = {"gyro_bias_deg_h": 1000.0, "accel_bias_mg": 50.0, "gps_lag_ms": (-50.0, 300.0),
+             "rejected_fraction": 0.2}
+
+
+def filter1_health(forward: Filter1Result, rep: dict) -> stage_health.StageHealth:
+    """Filter 1's verdict on its last forward pass: windowed NIS of the velocity matching
+    (30 s windows: degraded when the median window exceeds 3 per degree of freedom or a
+    quarter exceed 5), the share of GPS epochs gated out, the sensor-model states inside
+    what the hardware can do."""
+    h = stage_health.StageHealth()
+    inn = forward.innovations
+    if len(inn) and "nis" in inn:
+        used = inn["used"].to_numpy() if "used" in inn else np.ones(len(inn), bool)
+        ratio = (inn["nis"] / inn["nis_dof"].clip(lower=1)).to_numpy()
+        chk = stage_health.windowed_nis(np.where(used, ratio, np.nan), 1, 150)
+        h.checks["nis_per_dof"] = chk
+        if chk["windows"] and (chk["median_mean"] > 3.0 or chk["fraction_over"] > 0.25):
+            h.degrade(f"GPS velocity innovations inconsistent (median windowed NIS per "
+                      f"degree of freedom {chk['median_mean']:.1f})")
+    epochs = max(int(rep.get("epochs", 0)), 1)
+    rejected = rep.get("epochs_rejected_gate", 0) / epochs
+    h.checks["rejected_fraction"] = {"value": rejected, "limit": PLAUSIBLE["rejected_fraction"]}
+    if rejected > PLAUSIBLE["rejected_fraction"]:
+        h.degrade(f"{100 * rejected:.0f} % of GPS velocity epochs gated out")
+    for key in ("gyro_bias_deg_h", "accel_bias_mg"):
+        worst = float(np.max(np.abs(rep.get(key, [0.0])))) if rep.get(key) else 0.0
+        h.checks[key] = {"value": worst, "limit": PLAUSIBLE[key]}
+        if not np.isfinite(worst) or worst > PLAUSIBLE[key]:
+            h.degrade(f"{key} {worst:.3g} beyond {PLAUSIBLE[key]:g}")
+    lag = rep.get("gps_lag_ms", {}).get("mean")
+    lo, hi = PLAUSIBLE["gps_lag_ms"]
+    if lag is not None:
+        h.checks["gps_lag_ms"] = {"value": float(lag), "range": [lo, hi]}
+        if not lo <= lag <= hi:
+            h.degrade(f"GPS lag {lag:.0f} ms outside {lo:g}..{hi:g} ms")
+    return h
