@@ -566,12 +566,6 @@ def rigid_probe_accel(inp: FlexInputs, r: np.ndarray, v0: float) -> np.ndarray:
     return frames.mat_vec(frames.roll_matrix(np.full(inp.t.size, v0)), u)
 
 
-def cross_axis_matrix(angles: np.ndarray) -> np.ndarray:
-    """mu of Eqs. 26 and 49 from (dpsi1, dtheta1, dpsi2, dphi2, dtheta3, dphi3), rad."""
-    a = np.asarray(angles, float)
-    return np.array([[0.0, a[0], -a[1]], [-a[2], 0.0, a[3]], [a[4], -a[5], 0.0]])
-
-
 def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
     """What the filter attributes to the probe triad at the mean specific force (m/s^2).
 
@@ -583,7 +577,7 @@ def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
     c = frames.roll_matrix(inp.v0)
     s_, c_ = np.sin(inp.v0), np.cos(inp.v0)
     dc = np.array([[0.0, 0.0, 0.0], [0.0, -s_, c_], [0.0, -c_, -s_]])
-    return xs[-1, 5:8] + cross_axis_matrix(xs[-1, 8:14]) @ c @ f + dv * (dc @ f)
+    return xs[-1, 5:8] + frames.cross_axis_matrix(xs[-1, 8:14]) @ c @ f + dv * (dc @ f)
 
 
 def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,

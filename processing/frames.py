@@ -163,6 +163,18 @@ def gravity_ned(lat_rad, height_m) -> np.ndarray:
     return out
 
 
+def cross_axis_matrix(angles_rad) -> np.ndarray:
+    """The 3x3 sensor cross-axis matrix of Eqs. 14, 26 and 49 from the six angles
+    (dpsi1, dtheta1, dpsi2, dphi2, dtheta3, dphi3), rad.
+
+    Row i is sensor i's error from the other two axes: for the gyros ``dP = Q dpsi1 - R
+    dtheta1``, ``dQ = -P dpsi2 + R dphi2``, ``dR = P dtheta3 - Q dphi3``; the accelerometers'
+    mu has the same layout.
+    """
+    a = np.asarray(angles_rad, dtype=float)
+    return np.array([[0.0, a[0], -a[1]], [-a[2], 0.0, a[3]], [a[4], -a[5], 0.0]])
+
+
 def wrap_pi(angle):
     """Wrap angles (rad) into [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

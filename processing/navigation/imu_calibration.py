@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from processing import frames
+
 MG_MS2 = 9.80665e-3
 ACCEL_AXES = ("x_mg", "y_mg", "z_mg")
 GYRO_AXES = ("x_dph", "y_dph", "z_dph")
@@ -25,11 +27,8 @@ CROSS_AXIS = ("psi1_mrad", "theta1_mrad", "psi2_mrad", "phi2_mrad", "theta3_mrad
 
 
 def cross_axis_matrix(v: dict) -> np.ndarray:
-    """Row i is sensor i's error from the other two axes (Eqs. 14, 26); angles in mrad."""
-    a = {k: float(v.get(k, 0.0)) * 1e-3 for k in CROSS_AXIS}
-    return np.array([[0.0, a["psi1_mrad"], -a["theta1_mrad"]],
-                     [-a["psi2_mrad"], 0.0, a["phi2_mrad"]],
-                     [a["theta3_mrad"], -a["phi3_mrad"], 0.0]])
+    """The cross-axis matrix (``frames.cross_axis_matrix``) of a known-value table in mrad."""
+    return frames.cross_axis_matrix([float(v.get(k, 0.0)) * 1e-3 for k in CROSS_AXIS])
 
 
 def apply_known_imu_errors(imu: pd.DataFrame, config) -> pd.DataFrame:

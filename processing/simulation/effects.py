@@ -47,6 +47,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from processing import frames
 from processing.simulation.mismatch import Mismatch
 
 #: The reference installation (``spec/dio-dump.md``), body frame at the IMU, metres.
@@ -175,19 +176,8 @@ _MG = 9.80665e-3
 
 
 def cross_axis_matrix(angles_rad) -> np.ndarray:
-    """The 3x3 matrix of Eqs. 14 and 26 from the six angles of ``CROSS_AXIS_ANGLES`` (rad).
-
-    Row i gives the error of sensor i from the other two axes: for the gyros
-    ``dP = Q dpsi1 - R dtheta1`` etc., the same layout as mu of Eq. 26.
-    """
-    dpsi1, dtheta1, dpsi2, dphi2, dtheta3, dphi3 = np.asarray(angles_rad, dtype=float)
-    return np.array(
-        [
-            [0.0, dpsi1, -dtheta1],
-            [-dpsi2, 0.0, dphi2],
-            [dtheta3, -dphi3, 0.0],
-        ]
-    )
+    """The 3x3 matrix of Eqs. 14 and 26 from the six angles of ``CROSS_AXIS_ANGLES`` (rad)."""
+    return frames.cross_axis_matrix(angles_rad)
 
 
 def _unit_draws(seed: int, name: str, n: int) -> np.ndarray:
