@@ -173,7 +173,8 @@ def publish(ctx, folder: Path, flight_id: str, aircraft: str, utc_start: dt.date
         s.add(res)
         s.flush()
         s.add(Flight(id=flight_id, dump_id=dump_id, aircraft=aircraft, utc_start=utc_start,
-                     utc_end=utc_end, lat_deg=lat_deg, lon_deg=lon_deg, result_id=res.id))
+                     utc_end=utc_end, lat_deg=lat_deg, lon_deg=lon_deg, result_id=res.id,
+                     source_flight_id=flight_id, group_id=flight_id))
         s.flush()
         s.expunge(res)
     return res
@@ -208,7 +209,7 @@ def many_flights(ctx, n: int, template: Result, aircraft=("D-ABCD", "D-EFGH", "N
         rows_f.append({"id": fid, "dump_id": did, "aircraft": aircraft[k % len(aircraft)],
                        "utc_start": t0, "utc_end": t0 + dt.timedelta(minutes=30 + k % 200),
                        "lat_deg": 47.0, "lon_deg": 8.0, "result_id": 10_000_000 + k,
-                       "updated_at": t0})
+                       "source_flight_id": fid, "group_id": fid, "updated_at": t0})
     with session_scope(ctx.catalog) as s:
         for model, rows in ((Dump, rows_d), (Job, rows_j), (Result, rows_r), (Flight, rows_f)):
             s.execute(insert(model), rows)

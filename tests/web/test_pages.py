@@ -393,6 +393,7 @@ def test_a_flight_without_a_result_yet_says_so(site):
     with session_scope(site.settings.catalog) as s:
         dump = s.scalars(select(Flight.dump_id)).first()
         s.add(Flight(id="20260701T000000Z", dump_id=dump, aircraft="D-WAIT",
+                     source_flight_id="20260701T000000Z", group_id="20260701T000000Z",
                      utc_start=dt.datetime(2026, 7, 1, tzinfo=dt.UTC),
                      utc_end=dt.datetime(2026, 7, 1, 1, tzinfo=dt.UTC)))
     c, h = fresh(site), site.headers("reader")
