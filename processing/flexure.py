@@ -64,6 +64,7 @@ from numba import njit
 from scipy import signal
 
 from processing import frames, stage_health
+from processing.kalman import quad, scalar_update
 from processing.navigation.inputs import regularise_imu_times
 from processing.stage_health import StageHealth
 from processing.wind_product import probe_position_m, wing_normal_body
@@ -218,34 +219,6 @@ def measurement(x, f1, w, wd, r, nv, v0, h):
 
 
 @njit(cache=True)
-def _quad(p, hrow, ph):
-    """ph <- P h; returns h^T P h (loops: no temporaries in the per-sample path)."""
-    m = hrow.size
-    acc = 0.0
-    for i in range(m):
-        v = 0.0
-        for j in range(m):
-            v += p[i, j] * hrow[j]
-        ph[i] = v
-        acc += hrow[i] * v
-    return acc
-
-
-@njit(cache=True)
-def scalar_update(x, p, hrow, nu, r, ph):
-    """One scalar Kalman update (``ph`` is scratch); returns the innovation variance used."""
-    s = _quad(p, hrow, ph) + r
-    m = x.size
-    for i in range(m):
-        x[i] += ph[i] / s * nu
-    for i in range(m):
-        ki = ph[i] / s
-        for j in range(m):
-            p[i, j] -= ki * ph[j]
-    return s
-
-
-@njit(cache=True)
 def run_filter(t, z, ok, f1, w, wd, dn, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, r_virt):
     """The forward EKF over all samples (the per-sample loop of section 5).
 
@@ -277,10 +250,10 @@ def run_filter(t, z, ok, f1, w, wd, dn, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, 
             a = measurement(x, f1[k], w[k], wd[k], r, nv, v0, h)
             for i in range(3):
                 nu_out[k, i] = z[k, i] - a[i]
-                std_out[k, i] = np.sqrt(_quad(p, h[i], ph) + r_acc[i])
+                std_out[k, i] = np.sqrt(quad(p, h[i], ph) + r_acc[i])
             hv[14] = -dn[k]
             nu_out[k, 3] = x[14] * dn[k] - x[0]
-            std_out[k, 3] = np.sqrt(_quad(p, hv, ph) + r_virt)
+            std_out[k, 3] = np.sqrt(quad(p, hv, ph) + r_virt)
             for i in range(3):
                 nu = nu_out[k, i]
                 for j in range(m):

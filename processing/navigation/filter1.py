@@ -94,6 +94,7 @@ from scipy.stats import chi2
 
 from processing import frames
 from processing.config import AircraftConfig, ConfigError
+from processing.kalman import scalar_update
 from processing.navigation import strapdown as sd
 from processing.navigation.inputs import FilterInputs, NavigationInputError
 
@@ -647,25 +648,11 @@ def _lever_velocity(b_tc, b_c, b_ta, b_w, head, count, tau, r, tmp9, tmp6):
 
 @njit(cache=True)
 def _scalar_update(x, p, hrow, r, nu, u):
-    """Sequential scalar Kalman update in place: x += k (nu - h x), P -= u u' / s."""
-    n = x.size
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += p[i, j] * hrow[j]
-        u[i] = acc
-    s = r
+    """Scalar update for the measured value ``nu`` (innovation nu - h x) in place."""
     hx = 0.0
-    for i in range(n):
-        s += hrow[i] * u[i]
+    for i in range(x.size):
         hx += hrow[i] * x[i]
-    innov = nu - hx
-    for i in range(n):
-        x[i] += u[i] / s * innov
-    for i in range(n):
-        ui = u[i] / s
-        for j in range(n):
-            p[i, j] -= ui * u[j]
+    scalar_update(x, p, hrow, nu - hx, r, u)
 
 
 @njit(cache=True)

@@ -54,6 +54,7 @@ from numba import njit
 from scipy import integrate, stats
 
 from processing import frames
+from processing.kalman import kf_predict, kf_update  # noqa: F401 (also the module API)
 from processing.navigation import carrier_phase as cp
 from processing.stage_health import StageHealth
 
@@ -323,21 +324,6 @@ def _process_noise(dt, qp, second_order, scale_state):
     if scale_state:
         qm[n - 1, n - 1] = qp[4] * dt
     return qm
-
-
-@njit(cache=True)
-def kf_predict(x, p, f, q):
-    """Time update x = F x, P = F P F^T + Q."""
-    return f @ x, f @ p @ f.T + q
-
-
-@njit(cache=True)
-def kf_update(x, p, nu, h, r):
-    """Measurement update with innovation ``nu`` (Joseph form, as filterpy)."""
-    s = h @ p @ h.T + r
-    k = np.linalg.solve(s, h @ p).T
-    ikh = np.eye(x.size) - k @ h
-    return x + k @ nu, ikh @ p @ ikh.T + k @ r @ k.T
 
 
 @njit(cache=True)
