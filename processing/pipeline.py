@@ -52,27 +52,15 @@ class FlightState:
 
 
 def default_stages() -> list[tuple[str, Callable[[FlightState, str], None]]]:
-    """The chain in running order: (name, function); each function mutates a FlightState.
+    """The chain in running order (:data:`processing.stages.STAGES`): (name, function);
+    each function mutates a FlightState.
 
     A stage whose input is missing (no ADP stream, no navigation) records why in the report
     instead of failing the flight.
     """
-    from processing.flexure import flex_stage
-    from processing.navigation.stage import navigation_stage
-    from processing.radiosonde import radiosonde_stage
-    from processing.temperature import temperature_stage
-    from processing.turbulence import turbulence_stage
-    from processing.wind_product import wind_stage
+    from processing.stages import STAGES
 
-    stages: list[tuple[str, Callable[[FlightState, str], None]]] = [
-        ("navigation", requires(navigation_stage, None, "imu")),
-        ("flexure", requires(flex_stage, "navigation", "adp_accel")),
-        ("temperature", requires(temperature_stage, None, "adp")),
-        ("wind", requires(wind_stage, "navigation", "adp")),
-        ("turbulence", requires(turbulence_stage, "wind", None)),
-        ("radiosonde", requires(radiosonde_stage, "temperature", None)),
-    ]
-    return stages
+    return [(s.name, requires(s.load(), s.needs_product, s.needs_stream)) for s in STAGES]
 
 
 def requires(func, product: str | None, stream: str | None):

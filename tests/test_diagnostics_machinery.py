@@ -153,7 +153,7 @@ def test_false_alarm_rate_on_clean_data_stays_within_alpha():
     assert alarms <= 5
 
 
-def stream_tests_tests_report_nis_and_whiteness():
+def test_stream_tests_report_nis_and_whiteness():
     chain = ToyChain(toy_data(9, 0.1, 0.0))
     run = chain.run(ToyConfig())
     t = stream_tests(run.streams["velocity"])

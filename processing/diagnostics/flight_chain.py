@@ -1,8 +1,10 @@
 """The flightmet chain as the closed loop sees it: one ingested flight, rerun per configuration.
 
-Each stage's output is cached under the part of the configuration it depends on, so a probe
-of a wind-side effect reruns the wind stage only, and returning to the current model after a
-probe costs nothing.
+The stages are those of :data:`processing.stages.STAGES` that the loop reruns. A stage's
+output is reused for a configuration that agrees on every field the stage read when it
+made that output (recorded as it ran, :func:`processing.stages.traced`) and whose upstream
+stages' outputs are the same ones: a probe of a wind-side effect reruns the wind stage only,
+and returning to the current model after a probe costs nothing.
 
 With truth (a simulated flight), every run also reports its true errors: wind components,
 static temperature, heading and velocity, against the simulator's truth trajectory.
@@ -11,50 +13,66 @@ static temperature, heading and velocity, against the simulator's truth trajecto
 from __future__ import annotations
 
 import copy
-import json
+import itertools
 import logging
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
-from processing.diagnostics.catalogue import FLEX, NAV, TEMP, WIND
 from processing.diagnostics.loop import ChainRun
 from processing.diagnostics.streams import chain_streams
-from processing.pipeline import FlightState
+from processing.pipeline import FlightState, default_stages
+from processing.stages import STAGES, read_value, traced, undeclared_reads
 
 log = logging.getLogger(__name__)
 
-NAV_EFFECTS = ("gyro_bias", "gyro_cross_axis", "accel_bias", "accel_cross_axis", "gps_lag",
-               "antenna_lever_arm", "second_order_attitude", "cycle_slips", "wing_flex")
-TEMP_EFFECTS = ("housing_lag", "recovery_factor")
+#: cached outputs kept per stage (a 4-hour flight's navigation is ~100 MB each)
+CACHE_PER_STAGE = 5
 
 
-def _jsonable(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in sorted(obj.items())}
-    return obj
+@dataclass
+class _Entry:
+    """One stage's output under one configuration, and what it was made from."""
+
+    ident: int
+    values: dict  # configuration field -> canonical value, for every field the stage read
+    upstream: tuple  # identities of the upstream stages' entries used
+    products: dict
+    residuals: dict
+    report: dict
+    health: dict | None
+    hits: int = 0
+    last_used: int = 0
 
 
-def _key(cfg, part: str) -> str:
-    """The configuration a stage depends on, as a cache key."""
-    model = cfg.model
-    nav = {"model": {k: model.get(k) for k in NAV_EFFECTS}, "gps1": cfg.gps1_m,
-           "gps2": cfg.gps2_m}
-    if part == NAV:
-        return json.dumps(_jsonable(nav), default=str)
-    # The probe accelerometers share the air data's clock: their delay moves them too.
-    flex = {**nav, "probe": cfg.probe_m, "roll": cfg.probe.accel_roll_deg,
-            "adp": model.get("adp_time_offset")}
-    if part == FLEX:
-        return json.dumps(_jsonable(flex), default=str)
-    temp = {**nav, "t": _jsonable(vars(cfg.temperature)),
-            "model": {k: model.get(k) for k in NAV_EFFECTS + TEMP_EFFECTS}}
-    if part == TEMP:
-        return json.dumps(_jsonable(temp), default=str)
-    return json.dumps(_jsonable({**flex, **temp, "all": model, "p": vars(cfg.probe)}),
-                      default=str)
+@dataclass
+class StageCache:
+    """Outputs per stage, looked up by the fields each read (see module docstring)."""
+
+    entries: dict = field(default_factory=lambda: defaultdict(list))
+    clock: itertools.count = field(default_factory=itertools.count)
+
+    def find(self, name: str, cfg, upstream: tuple) -> _Entry | None:
+        for e in self.entries[name]:
+            if e.upstream == upstream and all(read_value(cfg, p) == v
+                                              for p, v in e.values.items()):
+                e.hits += 1
+                e.last_used = next(self.clock)
+                return e
+        return None
+
+    def add(self, name: str, entry: _Entry) -> None:
+        entry.last_used = next(self.clock)
+        kept = self.entries[name]
+        kept.append(entry)
+        if len(kept) > CACHE_PER_STAGE:
+            # The most reused entry is the current model's: never evicted.
+            pinned = max(kept, key=lambda e: e.hits)
+            victim = min((e for e in kept if e is not pinned), key=lambda e: e.last_used)
+            kept.remove(victim)
 
 
 class FlightChain:
@@ -63,40 +81,63 @@ class FlightChain:
     def __init__(self, flight, truth: pd.DataFrame | None = None, stages: dict | None = None):
         self.flight = flight
         self.truth = truth
+        self.order = [s for s in STAGES if s.rerun_by_loop]
         self.stages = stages or default_stage_functions()
-        self.cache: dict[tuple[str, str], tuple] = {}
+        self.cache = StageCache()
+        self._ids = itertools.count(1)
         self.fixed_std: dict | None = None
         self.runs = 0
+        #: stage executions and their seconds (cache hits not counted), for the benchmarks
+        self.stage_runs: Counter = Counter()
+        self.stage_seconds: defaultdict = defaultdict(float)
 
-    def _stage(self, part: str, name: str, state: FlightState, cfg, outputs: tuple) -> None:
-        """Run a stage or restore its cached outputs (products/residuals/report keys)."""
-        key = (name, _key(cfg, part))
-        if key in self.cache:
-            prods, resid, report = self.cache[key]
-            state.products.update(prods)
-            state.residuals.update(resid)
-            state.report.update(report)
-            return
-        before_p, before_r = set(state.products), set(state.residuals)
-        before_rep = set(state.report)
-        func = self.stages.get(name)
-        if func is None:
-            return
-        func(state)
-        prods = {k: state.products[k] for k in set(state.products) - before_p}
-        resid = {k: state.residuals[k] for k in set(state.residuals) - before_r}
-        report = {k: state.report[k] for k in set(state.report) - before_rep}
-        self.cache[key] = (prods, resid, report)
+    def _stage(self, st, state: FlightState, cfg, done: dict) -> None:
+        """Run a stage or restore its cached outputs; ``done`` maps stage -> entry id."""
+        upstream = tuple(done.get(u) for u in st.uses)
+        entry = self.cache.find(st.name, cfg, upstream)
+        if entry is None:
+            entry = self._execute(st, state, cfg, upstream)
+        else:
+            state.products.update(entry.products)
+            state.residuals.update(entry.residuals)
+            state.report.update(entry.report)
+        if entry.health is not None:
+            state.report.setdefault("stages", {})[st.name] = entry.health
+        done[st.name] = entry.ident
+
+    def _execute(self, st, state: FlightState, cfg, upstream: tuple) -> _Entry:
+        func = self.stages.get(st.name)
+        before_p, before_r, before_rep = set(state.products), set(state.residuals), \
+            set(state.report)
+        state.config, reads = traced(cfg)
+        t0 = time.perf_counter()
+        try:
+            if func is not None:
+                func(state, st.name)
+        finally:
+            state.config = cfg
+        self.stage_runs[st.name] += 1
+        self.stage_seconds[st.name] += time.perf_counter() - t0
+        extra = undeclared_reads(st, reads.paths)
+        if extra:
+            log.warning("stage read configuration it does not declare",
+                        extra={"stage": st.name, "fields": sorted(extra)})
+        entry = _Entry(
+            next(self._ids), {p: read_value(cfg, p) for p in sorted(reads.paths)}, upstream,
+            {k: state.products[k] for k in set(state.products) - before_p},
+            {k: state.residuals[k] for k in set(state.residuals) - before_r},
+            {k: state.report[k] for k in set(state.report) - before_rep - {"stages"}},
+            state.report.get("stages", {}).get(st.name))
+        self.cache.add(st.name, entry)
+        return entry
 
     def run(self, config, changed: str | None = None) -> ChainRun:
         self.runs += 1
         cfg = copy.deepcopy(config)
         state = FlightState(self.flight, cfg)
-        self._stage(NAV, "navigation", state, cfg, ())
-        if cfg.models("wing_flex"):
-            self._stage(FLEX, "flexure", state, cfg, ())
-        self._stage(TEMP, "temperature", state, cfg, ())
-        self._stage(WIND, "wind", state, cfg, ())
+        done: dict = {}
+        for st in self.order:
+            self._stage(st, state, cfg, done)
         streams = chain_streams(state, self.fixed_std or {})
         if self.fixed_std is None:
             self.fixed_std = {k: np.asarray(s.meta["std"]) for k, s in streams.items()
@@ -109,14 +150,10 @@ class FlightChain:
 
 
 def default_stage_functions() -> dict:
-    """The chain's stages by name, as :mod:`processing.pipeline` runs them."""
-    from processing.flexure import flex_stage
-    from processing.navigation.stage import navigation_stage
-    from processing.temperature import temperature_stage
-    from processing.wind_product import wind_stage
-
-    return {"navigation": navigation_stage, "flexure": flex_stage,
-            "temperature": temperature_stage, "wind": wind_stage}
+    """The loop's stages by name, as :mod:`processing.pipeline` runs them (inputs checked,
+    health recorded): functions of (state, stage name)."""
+    rerun = {s.name for s in STAGES if s.rerun_by_loop}
+    return {name: func for name, func in default_stages() if name in rerun}
 
 
 def estimates(state: FlightState) -> dict:

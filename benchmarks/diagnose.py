@@ -1,0 +1,134 @@
+"""Benchmark of ``flightmet diagnose`` (the closed loop) on one flight: time, chain runs, memory.
+
+    python -m benchmarks.diagnose                      # 'long' (4 h), seed 7, two undeclared
+    python -m benchmarks.diagnose --drive DIR          # an existing simulation folder
+    python -m benchmarks.diagnose --scenario calibration --limit-minutes 30
+
+By default the flight carries two undeclared effects (``--effect NAME=VALUE``, repeatable;
+each is left out of aircraft.toml). The simulation runs in a child process, so the peak
+resident set size printed is that of ingest and the loop alone. Printed: wall and CPU time
+(CPU: this process, user + system, which a busy machine does not inflate), chain runs,
+executions and seconds per stage (a cached stage costs nothing and is not counted), peak
+RSS, what the loop found. ``--limit-minutes`` stops the loop when the time is up and prints
+the figures so far, marked as partial.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+class TimeUp(RuntimeError):
+    """The benchmark's time limit was reached."""
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _simulate(scenario: str, seed: int, out: Path, effects: dict) -> float:
+    t0 = time.perf_counter()
+    code = ("import sys, json; from processing.simulation.run import simulate; "
+            "e = json.loads(sys.argv[4]); simulate(sys.argv[1], int(sys.argv[2]), sys.argv[3], "
+            "e, list(e))")
+    import json
+
+    subprocess.run([sys.executable, "-c", code, scenario, str(seed), str(out),
+                    json.dumps(effects)], check=True)
+    return time.perf_counter() - t0
+
+
+def _effects(pairs: list[str]) -> dict:
+    out = {}
+    for p in pairs:
+        name, _, value = p.partition("=")
+        try:
+            out[name] = float(value)
+        except ValueError as exc:
+            raise SystemExit(f"--effect {p!r}: want NAME=VALUE") from exc
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--drive", type=Path, help="a simulation folder with drive/ and "
+                    "aircraft.toml (default: simulate into --keep or a temporary folder)")
+    ap.add_argument("--scenario", default="long")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--effect", action="append", default=None,
+                    help="undeclared effect NAME=VALUE (default gps_lag=90, "
+                         "probe_alpha_offset=0.5)")
+    ap.add_argument("--keep", type=Path, help="simulate into this folder and keep it")
+    ap.add_argument("--limit-minutes", type=float, default=None)
+    args = ap.parse_args(argv)
+    effects = _effects(args.effect or ["gps_lag=90", "probe_alpha_offset=0.5"])
+
+    import tempfile
+
+    from processing.config import load_aircraft
+    from processing.diagnostics.flight_chain import FlightChain
+    from processing.diagnostics.run import diagnose_flight, find_truth
+    from processing.ingest.flights import ingest
+
+    with tempfile.TemporaryDirectory(prefix="flightmet-bench-") as tmp:
+        folder = args.drive or args.keep or Path(tmp)
+        if args.drive is None:
+            folder.mkdir(parents=True, exist_ok=True)
+            print(f"simulate {args.scenario} seed {args.seed} {effects}: "
+                  f"{_simulate(args.scenario, args.seed, folder, effects):.1f} s (child)")
+        cfg = load_aircraft(folder / "aircraft.toml")
+        t0, c0 = time.perf_counter(), _cpu_s()
+        flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                        min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+        imu = flight.streams["imu"]["gps_time_s"].to_numpy()
+        hours = (imu[-1] - imu[0]) / 3600.0
+        print(f"ingest: {time.perf_counter() - t0:.1f} s wall, {_cpu_s() - c0:.1f} s CPU; "
+              f"flight {flight.flight_id}, {hours:.2f} h; peak RSS {_peak_rss_mb():.0f} MB")
+        truth = find_truth(folder / "drive", flight.flight_id, None)
+        chain = FlightChain(flight, truth)
+        start, cpu0 = time.perf_counter(), _cpu_s()
+        limit = args.limit_minutes * 60.0 if args.limit_minutes else None
+        inner = chain.run
+
+        def timed_run(config, changed=None):
+            if limit is not None and time.perf_counter() - start > limit:
+                raise TimeUp(f"time limit of {args.limit_minutes:g} min reached")
+            return inner(config, changed)
+
+        chain.run = timed_run
+        doc, partial = None, ""
+        try:
+            doc = diagnose_flight(flight, cfg, truth, folder / "diagnosis" / flight.flight_id,
+                                  chain=chain)
+        except TimeUp as exc:
+            partial = f" PARTIAL ({exc})"
+        wall, cpu = time.perf_counter() - start, _cpu_s() - cpu0
+        print(f"diagnose{partial}: {wall:.1f} s wall, {cpu:.1f} s CPU "
+              f"({os.cpu_count()} cores on the machine, one used); {chain.runs} chain runs; "
+              f"peak RSS {_peak_rss_mb():.0f} MB")
+        for name in chain.stage_runs:
+            print(f"  stage {name:<12} {chain.stage_runs[name]:4d} executions "
+                  f"{chain.stage_seconds[name]:9.1f} s")
+        if doc is not None:
+            for it in doc["iterations"]:
+                print(f"  found {it['effect']} {it['parameters']} (p = {it['p_value']:.2g})")
+            print(f"  final estimates {doc['final_estimates']}; "
+                  f"unexplained {[u['stream'] for u in doc['unexplained']]}")
+            print(f"  target: <= 300 s on one core: "
+                  f"{'met' if cpu <= 300 else 'NOT met'} ({cpu:.0f} s CPU)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

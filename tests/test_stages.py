@@ -1,0 +1,86 @@
+"""The stage registry: configuration reads are recorded, and cached outputs follow them.
+
+The closed loop reuses a stage's output for a configuration that agrees on every field the
+stage read; these tests use stand-in stage functions on an empty flight, so they check the
+cache's rule itself (exactly: which stages rerun), not any science.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+
+from processing.config import reference_aircraft
+from processing.diagnostics.flight_chain import FlightChain
+from processing.stages import STAGES, read_value, stage, traced, undeclared_reads
+
+
+def test_traced_configuration_records_fields_model_effects_and_whole_tables():
+    cfg = reference_aircraft()
+    cfg.imu = {"gyro_bias_sigma_deg_h": 10.0}
+    t, reads = traced(cfg)
+    assert t.models("gps_lag") and t.probe.a0_deg == cfg.probe.a0_deg
+    np.testing.assert_array_equal(t.gps1_m, cfg.gps1_m)
+    dict(**t.imu)
+    assert reads.paths == {"model.gps_lag", "probe.a0_deg", "gps1_m", "imu"}
+    # the trace is a copy: the configuration given is untouched and still hashes the same
+    assert t.config_hash() == cfg.config_hash()
+
+
+def test_read_values_tell_absent_from_false_and_compare_arrays():
+    cfg = reference_aircraft()
+    a = read_value(cfg, "model.gps_lag")
+    cfg.model.pop("gps_lag")
+    assert read_value(cfg, "model.gps_lag") != a
+    cfg.model["gps_lag"] = False
+    assert read_value(cfg, "model.gps_lag") not in (a, read_value(reference_aircraft(),
+                                                                   "model.nothing"))
+    assert read_value(cfg, "gps1_m") == read_value(reference_aircraft(), "gps1_m")
+
+
+def _recording_stages(log: list, reads: dict):
+    """Stand-in functions for the loop's stages: each reads the fields given and logs its run."""
+
+    def make(name):
+        def func(state, stage_name):
+            log.append(stage_name)
+            for path in reads.get(name, ()):
+                read_value(state.config, path)  # reads through the traced configuration
+            state.products[f"toy_{name}"] = pd.DataFrame({"x": [len(log)]})
+
+        return func
+
+    return {s.name: make(s.name) for s in STAGES if s.rerun_by_loop}
+
+
+def test_a_stage_reruns_when_a_field_it_reads_changes_even_if_undeclared():
+    """The wind stand-in reads ``gps_min_latency_ms``, which the registry does not declare
+    for it: changing that field reruns the wind stage (not served stale), and nothing else."""
+    log: list = []
+    reads = {"navigation": ["model.gps_lag"], "wind": ["probe.a0_deg", "gps_min_latency_ms"]}
+    chain = FlightChain(SimpleNamespace(streams={}, flight_id="toy"),
+                        stages=_recording_stages(log, reads))
+    cfg = reference_aircraft()
+    chain.run(cfg)
+    assert log == ["navigation", "flexure", "temperature", "wind"]
+    chain.run(cfg)
+    assert len(log) == 4  # all cached
+    cfg2 = reference_aircraft()
+    cfg2.gps_min_latency_ms += 5.0
+    chain.run(cfg2)
+    assert log[4:] == ["wind"]
+    cfg3 = reference_aircraft()
+    cfg3.model["gps_lag"] = {"ms": 50.0}
+    chain.run(cfg3)
+    # navigation reruns; every stage that uses its product reruns after it
+    assert log[5:] == ["navigation", "flexure", "temperature", "wind"]
+    assert chain.stage_runs["wind"] == 3 and chain.runs == 4
+
+
+def test_undeclared_reads_are_named_and_declared_tables_cover_their_fields():
+    wind = stage("wind")
+    assert undeclared_reads(wind, {"probe.a0_deg", "model.probe_alpha_offset"}) == set()
+    assert undeclared_reads(wind, {"gps_min_latency_ms"}) == {"gps_min_latency_ms"}
+    assert [s.name for s in STAGES][:4] == ["navigation", "flexure", "temperature", "wind"]
