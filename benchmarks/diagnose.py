@@ -71,6 +71,9 @@ def main(argv=None) -> int:
                          "probe_alpha_offset=0.5)")
     ap.add_argument("--keep", type=Path, help="simulate into this folder and keep it")
     ap.add_argument("--limit-minutes", type=float, default=None)
+    ap.add_argument("--probe-window-minutes", type=float, default=None,
+                    help="probe on a window of this length (0: the whole flight; default: "
+                         "processing.diagnostics.flight_chain.PROBE_WINDOW_S)")
     args = ap.parse_args(argv)
     effects = _effects(args.effect or ["gps_lag=90", "probe_alpha_offset=0.5"])
 
@@ -96,17 +99,19 @@ def main(argv=None) -> int:
         print(f"ingest: {time.perf_counter() - t0:.1f} s wall, {_cpu_s() - c0:.1f} s CPU; "
               f"flight {flight.flight_id}, {hours:.2f} h; peak RSS {_peak_rss_mb():.0f} MB")
         truth = find_truth(folder / "drive", flight.flight_id, None)
-        chain = FlightChain(flight, truth)
+        window = {} if args.probe_window_minutes is None else \
+            {"probe_window_s": args.probe_window_minutes * 60.0 or None}
+        chain = FlightChain(flight, truth, **window)
         start, cpu0 = time.perf_counter(), _cpu_s()
         limit = args.limit_minutes * 60.0 if args.limit_minutes else None
-        inner = chain.run
+        inner = FlightChain.run
 
-        def timed_run(config, changed=None):
+        def timed_run(self, config, changed=None):
             if limit is not None and time.perf_counter() - start > limit:
                 raise TimeUp(f"time limit of {args.limit_minutes:g} min reached")
-            return inner(config, changed)
+            return inner(self, config, changed)
 
-        chain.run = timed_run
+        FlightChain.run = timed_run  # the probe window's chain too
         doc, partial = None, ""
         try:
             doc = diagnose_flight(flight, cfg, truth, folder / "diagnosis" / flight.flight_id,
@@ -114,12 +119,18 @@ def main(argv=None) -> int:
         except TimeUp as exc:
             partial = f" PARTIAL ({exc})"
         wall, cpu = time.perf_counter() - start, _cpu_s() - cpu0
+        probe_runs = chain.probe_runs
         print(f"diagnose{partial}: {wall:.1f} s wall, {cpu:.1f} s CPU "
-              f"({os.cpu_count()} cores on the machine, one used); {chain.runs} chain runs; "
+              f"({os.cpu_count()} cores on the machine, one used); {chain.runs} chain runs "
+              f"on the whole flight, {probe_runs} on the probe window; "
               f"peak RSS {_peak_rss_mb():.0f} MB")
-        for name in chain.stage_runs:
-            print(f"  stage {name:<12} {chain.stage_runs[name]:4d} executions "
-                  f"{chain.stage_seconds[name]:9.1f} s")
+        executions, seconds = chain.executions()
+        for name in executions:
+            print(f"  stage {name:<28} {executions[name]:4d} executions "
+                  f"{seconds[name]:9.1f} s")
+        if chain.probe_window:
+            w = chain.probe_window
+            print(f"  probes on the window {w[0]:.0f}-{w[1]:.0f} s ({(w[1] - w[0]) / 60:.0f} min)")
         if doc is not None:
             for it in doc["iterations"]:
                 print(f"  found {it['effect']} {it['parameters']} (p = {it['p_value']:.2g})")

@@ -71,6 +71,9 @@ class AircraftConfig:
     imu: dict = field(default_factory=dict)
     #: lowest true airspeed at which the probe calibration holds (m/s)
     tas_min_ms: float = 30.0
+    #: largest plausible |value| per effect parameter for the closed loop ([plausibility]
+    #: table, e.g. {"probe_alpha_offset": {"deg": 6.0}}); absent: the reference defaults
+    plausibility: dict = field(default_factory=dict)
     source: str = "<defaults>"
 
     def models(self, effect: str) -> bool:
@@ -88,6 +91,8 @@ class AircraftConfig:
         for k in ("gps1_m", "gps2_m", "probe_m"):
             d[k] = [float(x) for x in np.asarray(getattr(self, k))]
         d.pop("source")
+        if not d["plausibility"]:
+            d.pop("plausibility")  # hashes of configurations without one stay as they were
         return d
 
     def config_hash(self) -> str:
@@ -152,7 +157,28 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         raise ConfigError(f"{source}: [imu] must be a table")
     cfg.imu = dict(imu)
     cfg.tas_min_ms = _number(p, "tas_min_ms", 30.0, source, "probe")
+    cfg.plausibility = _plausibility(data.get("plausibility", {}), source)
     return cfg
+
+
+def _plausibility(table, source: str) -> dict:
+    """``[plausibility]``: effect -> {parameter: largest plausible |value| (> 0)}."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [plausibility] must be a table")
+    out = {}
+    for effect, bounds in table.items():
+        if effect not in EFFECT_NAMES:
+            raise ConfigError(f"{source}: [plausibility] has unknown effect {effect!r}; "
+                              f"known: {', '.join(EFFECT_NAMES)}")
+        if not isinstance(bounds, dict):
+            raise ConfigError(f"{source}: [plausibility].{effect} must be a table such as "
+                              f"{{ deg = 6.0 }}")
+        for k in bounds:
+            v = _number(bounds, k, None, source, f"plausibility.{effect}")
+            if v is None or not np.isfinite(v) or v <= 0:
+                raise ConfigError(f"{source}: [plausibility].{effect}.{k} must be > 0")
+        out[effect] = {k: float(v) for k, v in bounds.items()}
+    return out
 
 
 def load_aircraft(path: str | Path) -> AircraftConfig:

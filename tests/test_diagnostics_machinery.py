@@ -9,13 +9,17 @@ which is why sensitivities are taken through the filter.
 
 from __future__ import annotations
 
+import html
+import re
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from processing.diagnostics.loop import Candidate, ChainRun, closed_loop
 from processing.diagnostics.residual_tests import ResidualStream, ljung_box, stream_tests
+from processing.diagnostics.run import diagnose_flight
 
 RATE = 40.0
 EPOCH = 8  # IMU samples per measurement (5 Hz)
@@ -189,3 +193,119 @@ def test_an_effect_below_its_negligible_size_is_not_added():
     assert d["iterations"] == []
     row = d["tested"][0][0]
     assert row["p_value"] < 0.01 and row["beyond_negligible_p"] > 0.01
+
+
+class DegradedToyChain(ToyChain):
+    """The toy whose stage reports itself degraded: its stream shows the stage's trouble."""
+
+    def run(self, config, changed=None):
+        out = super().run(config, changed)
+        out.degraded = {"velocity": "toy stage degraded (NIS 40 in 12 % of windows)"}
+        out.extra["state"] = SimpleNamespace(
+            products={}, report={"stages": {"toy": {"status": "degraded",
+                                                    "reasons": ["NIS 40 in 12 % of windows"],
+                                                    "checks": {}}}})
+        return out
+
+
+def test_a_degraded_stage_is_not_reported_as_an_effect_or_as_missing_physics(tmp_path):
+    """A 70 ms lag that the healthy toy finds (test above) is not added when the stage that
+    makes the stream is degraded; nothing is listed as unexplained, the stream is listed as
+    degraded, and the report's first lines name the stage."""
+    chain = DegradedToyChain(toy_data(1, 0.07, 0.0))
+    doc = diagnose_flight(SimpleNamespace(flight_id="toy"), ToyConfig(), None, tmp_path,
+                          candidates=toy_catalogue(), chain=chain)
+    assert doc["iterations"] == [] and doc["unexplained"] == []
+    assert [d["stream"] for d in doc["degraded"]] == ["velocity"]
+    head = _summary_lines(tmp_path)
+    assert "found: nothing" in head[0]
+    assert head[-1].startswith("degraded stages: toy degraded (NIS 40 in 12 % of windows)")
+
+
+def _summary_lines(folder) -> list[str]:
+    """The report's first list (its summary) as plain text lines."""
+    text = (folder / "report.html").read_text()
+    assert text.index("<ul id='summary'>") < text.index("<h2>")  # before everything else
+    block = text.split("<ul id='summary'>", 1)[1].split("</ul>", 1)[0]
+    return [html.unescape(re.sub("<[^>]+>", "", li)).strip()
+            for li in block.split("<li>")[1:]]
+
+
+def test_report_first_lines_say_what_was_found_how_sure_and_what_is_left(tmp_path):
+    chain = ToyChain(toy_data(1, 0.07, 0.0))
+    doc = diagnose_flight(SimpleNamespace(flight_id="toy"), ToyConfig(), None, tmp_path,
+                          candidates=toy_catalogue(), chain=chain)
+    it = doc["iterations"][0]
+    head = _summary_lines(tmp_path)
+    assert head[0].startswith(f"found: lag ms={it['parameters']['ms']:.4g} ± ms=")
+    assert f"p = {it['p_value']:.2g}" in head[0]
+    assert head[2].startswith("unexplained: ")
+    assert head[-1] == "degraded stages: none (every stage ok)"
+
+
+def test_plausible_ranges_come_from_the_configuration():
+    """The reference installation refuses 3.2 deg of alpha offset; a configuration whose
+    [plausibility] allows 8 deg admits it; a wrong parameter name is an error naming it."""
+    from processing.config import ConfigError, parse_aircraft
+    from processing.diagnostics.catalogue import catalogue
+
+    tables = {"positions": {"gps1": [0, 0, 0], "gps2": [0, 0, 0], "probe": [0.5, 0, 0]}}
+    ref = {c.name: c for c in catalogue(parse_aircraft(tables))}
+    assert not ref["probe_alpha_offset"].plausible({"deg": -3.2})
+    cfg = parse_aircraft({**tables, "plausibility": {"probe_alpha_offset": {"deg": 8.0}}},
+                         "uav.toml")
+    own = {c.name: c for c in catalogue(cfg)}
+    assert own["probe_alpha_offset"].plausible({"deg": -3.2})
+    assert "uav.toml" in own["probe_alpha_offset"].range_text()
+    assert own["probe_beta_offset"].bounds == ref["probe_beta_offset"].bounds
+    with pytest.raises(ConfigError, match=r"\[plausibility\]\.probe_alpha_offset.*rad"):
+        catalogue(parse_aircraft({**tables, "plausibility": {"probe_alpha_offset":
+                                                              {"rad": 0.1}}}, "uav.toml"))
+    with pytest.raises(ConfigError, match="unknown effect 'alpha'"):
+        parse_aircraft({**tables, "plausibility": {"alpha": {"deg": 1.0}}}, "uav.toml")
+
+
+def test_an_estimate_beyond_the_configured_range_is_refused_and_said_so():
+    """The toy's 80 ms lag with a plausible range of 40 ms is not added: it is listed as
+    structure no catalogued effect explains, with the range and where it came from."""
+    lag = replace(toy_catalogue()[0], bounds={"ms": 40.0}, bounds_source="toy.toml")
+    d = closed_loop(ToyChain(toy_data(5, 0.08, 0.0)), ToyConfig(), [lag], alpha=0.01)
+    assert d["iterations"] == []
+    assert any("toy.toml" in u["description"] and "|ms| <= 40" in u["description"]
+               for u in d["unexplained"])
+    wide = replace(lag, bounds={"ms": 200.0})
+    d = closed_loop(ToyChain(toy_data(5, 0.08, 0.0)), ToyConfig(), [wide], alpha=0.01)
+    assert [it["effect"] for it in d["iterations"]] == ["lag"]
+
+
+class WindowedToyChain(ToyChain):
+    """The toy probed on its first half (as a long flight is probed on a window)."""
+
+    def __init__(self, data):
+        super().__init__(data)
+        t, acc, k, gps, vel = data
+        half = t.size // 2
+        self.window = ToyChain((t[:half], acc[:half], k[k < half], gps[k < half], vel[:half]))
+        self.full_runs = 0
+
+    def run(self, config, changed=None):
+        self.full_runs += 1
+        return super().run(config, changed)
+
+    def for_probes(self, run):
+        return self.window
+
+
+def test_probes_on_a_window_find_the_effect_and_report_the_whole_flight():
+    """Probing on half the flight finds the 70 ms lag within 4 sigma (+1 ms); the chain on
+    the whole flight runs only for the start and after each addition, and the figures after
+    are those of the whole flight."""
+    chain = WindowedToyChain(toy_data(1, 0.07, 0.0))
+    d = closed_loop(chain, ToyConfig(), toy_catalogue(), alpha=0.01)
+    first = d["iterations"][0]
+    assert first["effect"] == "lag"
+    assert first["parameters"]["ms"] == pytest.approx(70.0, abs=4 * first["uncertainty"]["ms"]
+                                                      + 1.0)
+    assert chain.full_runs == 1 + len(d["iterations"])
+    whole = ToyChain(chain.data).run(replace(ToyConfig(), model=d["final_model"]))
+    assert first["after"]["true_error"] == whole.true_error

@@ -84,3 +84,31 @@ def test_undeclared_reads_are_named_and_declared_tables_cover_their_fields():
     assert undeclared_reads(wind, {"probe.a0_deg", "model.probe_alpha_offset"}) == set()
     assert undeclared_reads(wind, {"gps_min_latency_ms"}) == {"gps_min_latency_ms"}
     assert [s.name for s in STAGES][:4] == ["navigation", "flexure", "temperature", "wind"]
+
+
+def _nav(duration_s: float, manoeuvres_at: float | None) -> pd.DataFrame:
+    """A 10 Hz navigation table flying level at 80 m/s, with one 25-minute stretch of turns,
+    speed changes and a climb starting at ``manoeuvres_at`` (s)."""
+    t = np.arange(0.0, duration_s, 0.1)
+    roll = np.zeros(t.size)
+    speed = np.full(t.size, 80.0)
+    vd = np.zeros(t.size)
+    if manoeuvres_at is not None:
+        rel = t - manoeuvres_at
+        roll[(rel > 0) & (rel < 300)] = 30.0
+        roll[(rel > 300) & (rel < 600)] = 45.0
+        speed += np.where((rel > 600) & (rel < 1200), 20.0 * np.sin(rel / 60.0), 0.0)
+        vd[(rel > 1200) & (rel < 1500)] = -5.0
+    return pd.DataFrame({"gps_time_s": 1e9 + t, "vn_ms": speed, "ve_ms": 0.0, "vd_ms": vd,
+                         "roll_deg": roll})
+
+
+def test_probe_window_holds_the_manoeuvres_of_a_long_flight():
+    from processing.diagnostics.flight_chain import probe_window
+
+    nav = _nav(4 * 3600.0, manoeuvres_at=7200.0)
+    start, end = probe_window(nav, 2400.0)
+    assert end - start == 2400.0
+    # the whole 25-minute stretch of manoeuvres is inside (to the 60 s step of the search)
+    assert start <= 1e9 + 7200.0 + 60.0 and end >= 1e9 + 7200.0 + 1500.0
+    assert probe_window(_nav(3000.0, None), 2400.0) is None  # short flight: no window

@@ -1,7 +1,9 @@
 """The closed loop over the effect catalogue and seeds, and its false-alarm rate.
 
-    python -m validation.closed_loop [--seeds 2] [--effects gps_lag,...] [--clean 6]
+    python -m validation.closed_loop [--seeds 5] [--effects gps_lag,...] [--clean 50]
                                      [--pairs 1] [--scenario calibration]
+                                     [--independent ../shared/data/independent/indep101 ...]
+                                     [--model wing_flex=false]
 
 For each effect: simulate a flight carrying it (every other effect present and declared),
 leave it out of aircraft.toml, run the loop, and print whether it was named first, its
@@ -10,6 +12,17 @@ rate on clean flights whose configuration leaves out effects that are absent fro
 Every case flies the 27-minute ``calibration`` scenario (legs, sideslips, orbits at three
 banks, speed changes: the manoeuvres that separate the effects); ``--scenario short`` flies
 the 5-minute flight instead. ``--pairs`` leaves two effects out of one flight.
+
+After the per-seed rows, one line per effect and magnitude: detection rate (named in any
+iteration) with its exact (Clopper-Pearson) 95 % interval, the rate of being named first,
+the estimate's error (mean and RMS over the seeds that estimated it), and the mean true wind
+and temperature errors before -> after; then the false-alarm rate with its interval.
+
+``--independent FOLDER`` runs the loop on flights another generator wrote (a folder with
+``drive/``, ``aircraft.toml``, ``truth.parquet``): as declared (nothing should be added),
+and with one declared value made wrong and its effect left out of ``[model]`` (the loop
+should find the error we made). ``--model NAME=true|false`` overrides an effect switch in
+every configuration (``wing_flex=false`` while the flexure stage diverges on such flights).
 """
 
 from __future__ import annotations
@@ -18,12 +31,17 @@ import argparse
 import json
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import tomli_w
+from scipy.stats import binomtest
 
-from processing.diagnostics.run import diagnose
+from processing.config import load_aircraft
+from processing.diagnostics.run import diagnose, diagnose_flight
+from processing.ingest.flights import ingest
 from processing.simulation.run import simulate
 
 #: effect -> (scenario, magnitudes to try, how to read the true parameter)
@@ -93,11 +111,25 @@ def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
     return float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(truth**2)))
 
 
+#: effect switches forced in every configuration (--model)
+MODEL_OVERRIDE: dict = {}
+
+
+def override_model(toml_path: Path) -> None:
+    """Apply ``MODEL_OVERRIDE`` to an aircraft.toml in place."""
+    if not MODEL_OVERRIDE:
+        return
+    data = tomllib.loads(toml_path.read_text())
+    data.setdefault("model", {}).update(MODEL_OVERRIDE)
+    toml_path.write_text(tomli_w.dumps(data))
+
+
 def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="flightmet-loop-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
         s = simulate(scenario, seed, tmp, {effect: value}, [effect])
+        override_model(tmp / "aircraft.toml")
         fid = s["flights"][0]["flight_id"]
         doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
         truth = true_parameter(effect, value, tmp / "truth" / fid)
@@ -126,6 +158,7 @@ PAIRS = [
     (("adp_time_offset", 30.0), ("probe_lever_arm", 0.4), "short"),
     (("gps_lag", 80.0), ("probe_alpha_offset", 0.5), "calibration"),
     (("housing_lag", 0.0155), ("recovery_factor", 0.78), "calibration"),
+    (("probe_beta_offset", 0.4), ("adp_time_offset", 30.0), "short"),
 ]
 
 
@@ -136,6 +169,7 @@ def run_pair(pair, seed: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="flightmet-pair-") as tmp:
         tmp = Path(tmp)
         s = simulate(scenario, seed, tmp, {e1: v1, e2: v2}, [e1, e2])
+        override_model(tmp / "aircraft.toml")
         fid = s["flights"][0]["flight_id"]
         doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
         truths = {e: true_parameter(e, v, tmp / "truth" / fid) for e, v in ((e1, v1), (e2, v2))}
@@ -185,11 +219,9 @@ def added_by_hand(effect: str, value: float, folder: Path) -> dict:
     For a case the loop does not name: if adding the effect by hand does not lower the
     true errors either, the model's lack of it costs nothing on this flight.
     """
-    from processing.config import load_aircraft
     from processing.diagnostics.catalogue import catalogue
     from processing.diagnostics.flight_chain import FlightChain
     from processing.diagnostics.run import find_truth
-    from processing.ingest.flights import ingest
 
     cfg = load_aircraft(folder / "aircraft.toml")
     flight = ingest(folder / "drive", bus_path=cfg.dbc,
@@ -216,6 +248,7 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
             tmp = Path(tmp)
             simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
                                                "probe_lever_arm", "adp_time_offset"])
+            override_model(tmp / "aircraft.toml")
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
             tested = sorted(doc["tested"][0] if doc["tested"] else [],
@@ -224,6 +257,123 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
             print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
                   f"smallest p: {smallest}", flush=True)
     return alarms, len(seeds)
+
+
+def rate_ci(k: int, n: int) -> str:
+    """``k/n = rate [low, high]`` with the exact 95 % interval."""
+    if n == 0:
+        return "-"
+    ci = binomtest(k, n).proportion_ci(0.95, method="exact")
+    return f"{k}/{n} = {k / n:.2f} [{ci.low:.2f}, {ci.high:.2f}]"
+
+
+def print_summary(rows: list[dict]) -> None:
+    """One line per effect and magnitude (see the module docstring)."""
+    print("\n| effect | magnitude | detected (95 % interval) | found first | estimate error "
+          "mean | RMS | wind h before -> after | wind w | temperature |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    groups: dict = {}
+    for r in rows:
+        if "effect" in r:
+            groups.setdefault((r["effect"], r["value"]), []).append(r)
+    for (effect, value), rs in groups.items():
+        n = len(rs)
+        det = sum(effect in r["found"] for r in rs)
+        first = sum(r["first_ok"] for r in rs)
+        err = [r["estimate"] - r["truth"] for r in rs
+               if r["estimate"] is not None and r["truth"] is not None]
+        err += [r["state_error_rms"] for r in rs if r.get("state_error_rms") is not None]
+        mean_err = f"{np.mean(err):+.3f}" if err else "-"
+        rms_err = f"{np.sqrt(np.mean(np.square(err))):.3f}" if err else "-"
+
+        def mean_of(side, m, rs=rs):
+            v = [r[side].get(m) for r in rs if r[side].get(m) is not None]
+            return _fmt(float(np.mean(v))) if v else "-"
+
+        te = " | ".join(f"{mean_of('before', m)} -> {mean_of('after', m)}" for m in ERRORS[:3])
+        print(f"| {effect} | {value:g} | {rate_ci(det, n)} | {rate_ci(first, n)} | {mean_err} "
+              f"| {rms_err} | {te} |", flush=True)
+
+
+#: independent-flight cases: name -> (effect left out, how the declared value is made wrong,
+#: the parameter the loop should find, its true value)
+INDEPENDENT = {
+    "as declared": (None, None, None, None),
+    "alpha offset +0.5 deg": ("probe_alpha_offset",
+                              lambda d: d["probe"].update(a0_deg=d["probe"]["a0_deg"] + 0.5),
+                              "deg", -0.5),
+    "beta offset -0.4 deg": ("probe_beta_offset",
+                             lambda d: d["probe"].update(b0_deg=d["probe"]["b0_deg"] - 0.4),
+                             "deg", 0.4),
+    "probe 0.4 m aft": ("probe_lever_arm",
+                        lambda d: d["positions"]["probe"].__setitem__(
+                            0, d["positions"]["probe"][0] - 0.4), "dx_m", 0.4),
+    "recovery 0.78": ("recovery_factor", lambda d: d["temperature"].update(recovery=0.78),
+                      "delta", -0.08),
+    "housing lag not known": ("housing_lag", lambda d: [d["temperature"].pop(k, None) for k in
+                                                        ("lambda_e", "alpha_housing")],
+                              None, None),
+}
+
+
+def independent_truth(folder: Path) -> pd.DataFrame:
+    """The independent generator's truth in the simulator's truth names."""
+    t = pd.read_parquet(folder / "truth.parquet")
+    return pd.DataFrame({
+        "gps_time_s": t["gps_time_s"], "wind_e_ms": t["wind_u_mps"],
+        "wind_n_ms": t["wind_v_mps"], "wind_d_ms": -t["wind_w_mps"],
+        "static_temperature_k": t["sat_degC"] + 273.15,
+        "heading_rad": np.radians(t["heading_deg"]), "vn_ms": t["vn_mps"],
+        "ve_ms": t["ve_mps"]})
+
+
+def run_independent(folder: Path, case: str) -> dict:
+    """The loop on an independent flight with one declared value made wrong (or none)."""
+    effect, spoil, key, truth = INDEPENDENT[case]
+    data = tomllib.loads((folder / "aircraft.toml").read_text())
+    data["model"].update(MODEL_OVERRIDE)
+    if effect is not None:
+        spoil(data)
+        data["model"].pop(effect, None)
+    with tempfile.TemporaryDirectory(prefix="flightmet-indep-") as tmp:
+        tmp = Path(tmp)
+        (tmp / "aircraft.toml").write_text(tomli_w.dumps(data))
+        t0 = time.perf_counter()
+        cfg = load_aircraft(tmp / "aircraft.toml")
+        flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                        min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+        doc = diagnose_flight(flight, cfg, independent_truth(folder), tmp / "report")
+        dt = time.perf_counter() - t0
+    its = doc["iterations"]
+    final = doc.get("final_estimates", {})
+    est = (final.get(effect) or {}).get(key) if key else None
+    return {"flight": folder.name, "case": case, "found": [it["effect"] for it in its],
+            "first_ok": bool(its) and its[0]["effect"] == effect,
+            "estimate": est, "truth": truth, "before": doc["initial"].get("true_error", {}),
+            "after": its[-1]["after"].get("true_error", {}) if its else {},
+            "unexplained": [u["stream"] for u in doc["unexplained"]],
+            "degraded": list(doc.get("stages_not_ok", {})), "seconds": dt}
+
+
+def print_independent(folders: list[Path]) -> list[dict]:
+    print("\n| flight | case | found (in order) | right one first? | estimate (truth) | "
+          "wind h before -> after | wind w | temperature | unexplained | degraded stages "
+          "| s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for folder in folders:
+        for case in INDEPENDENT:
+            r = run_independent(folder, case)
+            rows.append(r)
+            ok = ("yes" if r["first_ok"] else "NO") if INDEPENDENT[case][0] else \
+                ("yes (nothing)" if not r["found"] else "NO")
+            b, a = r["before"], r["after"] or r["before"]
+            print(f"| {r['flight']} | {case} | {', '.join(r['found']) or 'none'} | {ok} | "
+                  f"{_fmt(r['estimate'])} ({_fmt(r['truth'])}) | "
+                  + " | ".join(f"{_fmt(b.get(m))} -> {_fmt(a.get(m))}" for m in ERRORS[:3])
+                  + f" | {', '.join(r['unexplained']) or '-'} | "
+                  f"{', '.join(r['degraded']) or '-'} | {r['seconds']:.0f} |", flush=True)
+    return rows
 
 
 def parameter_error(row: dict) -> str:
@@ -242,14 +392,23 @@ def _fmt(x, nd=3):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--effects", default=",".join(CASES))
-    ap.add_argument("--clean", type=int, default=6, help="clean flights for the false alarms")
+    ap.add_argument("--clean", type=int, default=50, help="clean flights for the false alarms")
+    ap.add_argument("--independent", type=Path, nargs="*", default=[],
+                    help="folders of independent flights (drive/, aircraft.toml, truth.parquet)")
+    ap.add_argument("--model", action="append", default=[],
+                    help="NAME=true|false forced in every configuration")
     ap.add_argument("--json", help="also write the rows here")
     ap.add_argument("--scenario", help="fly every case in this scenario instead")
     ap.add_argument("--pairs", type=int, default=1,
                     help="seeds per pair of undeclared effects (0: none)")
     args = ap.parse_args()
+    for m in args.model:
+        name, _, value = m.partition("=")
+        MODEL_OVERRIDE[name] = value.strip().lower() == "true"
+    if MODEL_OVERRIDE:
+        print(f"every configuration with [model] {MODEL_OVERRIDE}")
     rows = []
     print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
           "parameter error | wind h rms before -> after | wind w rms | temperature rms | s |")
@@ -269,12 +428,16 @@ def main() -> None:
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
                       f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
                       f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)
+    if rows:
+        print_summary(rows)
+    if args.independent:
+        rows += print_independent(args.independent)
     if args.pairs:
         rows += print_pairs(args.pairs)
     if args.clean:
         alarms, n = clean_alarms(list(range(300, 300 + args.clean)))
-        print(f"\nfalse alarms on clean flights: {alarms} of {n} at alpha = 0.01 per "
-              f"iteration", flush=True)
+        print(f"\nfalse alarms on clean flights at alpha = 0.01 per iteration: "
+              f"{rate_ci(alarms, n)}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
 

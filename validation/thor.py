@@ -56,9 +56,10 @@ def thor_config(path: Path = THOR_CONFIG):
     return parse_aircraft(tomllib.loads(path.read_text()), str(path))
 
 
-def candidates() -> list:
-    """The catalogue without the effects the Thor's data cannot show."""
-    return [c for c in catalogue() if c.name not in EXCLUDED]
+def candidates(config=None) -> list:
+    """The catalogue without the effects the Thor's data cannot show (plausible ranges from
+    the Thor's configuration)."""
+    return [c for c in catalogue(config or thor_config()) if c.name not in EXCLUDED]
 
 
 # ----------------------------------------------------------------------------- peer EKF

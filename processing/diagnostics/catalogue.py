@@ -30,10 +30,11 @@ the estimated value itself). The simulator's model of each effect is in
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 
-from processing.config import AircraftConfig
+from processing.config import AircraftConfig, ConfigError
 from processing.diagnostics.loop import Candidate
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
 
@@ -113,8 +114,33 @@ def _housing(cfg, values=None):
     return out
 
 
-def catalogue() -> list[Candidate]:
-    """Every effect the loop can test (see the module table)."""
+def catalogue(config: AircraftConfig | None = None) -> list[Candidate]:
+    """Every effect the loop can test (see the module table).
+
+    Plausible ranges are those of the reference installation unless the configuration's
+    ``[plausibility]`` table gives an effect's own (a UAV's probe may sit degrees off).
+    """
+    cands = _reference_catalogue()
+    if config is not None and config.plausibility:
+        cands = [with_plausibility(c, config.plausibility.get(c.name), config.source)
+                 for c in cands]
+    return cands
+
+
+def with_plausibility(cand: Candidate, bounds: dict | None, source: str) -> Candidate:
+    """A candidate whose plausible range is the configuration's (parameters checked)."""
+    if not bounds:
+        return cand
+    unknown = set(bounds) - set(cand.parameters)
+    if unknown:
+        raise ConfigError(f"{source}: [plausibility].{cand.name} has unknown parameter(s) "
+                          f"{', '.join(sorted(unknown))}; {cand.name} has "
+                          f"{', '.join(cand.parameters) or 'no continuous parameter'}")
+    return replace(cand, bounds={**cand.bounds, **bounds}, bounds_source=source)
+
+
+def _reference_catalogue() -> list[Candidate]:
+    """The catalogue with the reference installation's plausible ranges."""
     nav_streams = ["gps_velocity"]
     return [
         Candidate("gps_lag", ["ms"], [10.0], nav_streams, "velocity innovation ~ acceleration",

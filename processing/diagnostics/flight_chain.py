@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from processing.diagnostics.loop import ChainRun
-from processing.diagnostics.streams import chain_streams
+from processing.diagnostics.streams import chain_streams, degraded_streams
 from processing.pipeline import FlightState, default_stages
 from processing.stages import STAGES, read_value, traced, undeclared_reads
 
@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 
 #: cached outputs kept per stage (a 4-hour flight's navigation is ~100 MB each)
 CACHE_PER_STAGE = 5
+#: longest stretch of flight the probes rerun (s): a longer flight is probed on the window
+#: of this length that holds the most kinds of manoeuvre (see FlightChain.for_probes)
+PROBE_WINDOW_S = 2400.0
 
 
 @dataclass
@@ -78,9 +81,14 @@ class StageCache:
 class FlightChain:
     """Runs the chain's stages on one flight under any configuration (see module docstring)."""
 
-    def __init__(self, flight, truth: pd.DataFrame | None = None, stages: dict | None = None):
+    def __init__(self, flight, truth: pd.DataFrame | None = None, stages: dict | None = None,
+                 probe_window_s: float | None = PROBE_WINDOW_S):
         self.flight = flight
         self.truth = truth
+        self.probe_window_s = probe_window_s
+        #: (start, end) GPS seconds of the stretch the probes rerun, once chosen
+        self.probe_window: tuple[float, float] | None = None
+        self._probe_chain: FlightChain | None = None
         self.order = [s for s in STAGES if s.rerun_by_loop]
         self.stages = stages or default_stage_functions()
         self.cache = StageCache()
@@ -143,10 +151,85 @@ class FlightChain:
             self.fixed_std = {k: np.asarray(s.meta["std"]) for k, s in streams.items()
                               if "std" in s.meta}
         return ChainRun(streams, self.true_error(state) if self.truth is not None else None,
-                        extra={"estimates": estimates(state), "state": state})
+                        extra={"estimates": estimates(state), "state": state},
+                        degraded=degraded_streams(state, streams))
 
     def true_error(self, state: FlightState) -> dict:
         return true_errors(state, self.truth)
+
+    def for_probes(self, run: ChainRun) -> FlightChain:
+        """The chain the loop probes candidates on: this one, or for a flight longer than
+        1.5 probe windows the same stages on the window with the most kinds of manoeuvre.
+
+        A candidate's signature lives in the manoeuvres (turns, speed changes, sideslips,
+        climbs); a long flight repeats them, so its sensitivities are taken where each kind
+        is flown once, and the effect found is then added and rerun on the whole flight.
+        Every candidate is still tested.
+        """
+        if self._probe_chain is not None:
+            return self._probe_chain
+        nav = run.extra.get("state").products.get("navigation") if run.extra.get("state") \
+            else None
+        window = probe_window(nav, self.probe_window_s) if nav is not None and \
+            self.probe_window_s else None
+        if window is None:
+            self._probe_chain = self
+            return self
+        self.probe_window = window
+        self._probe_chain = FlightChain(slice_flight(self.flight, *window), None, self.stages,
+                                        probe_window_s=None)
+        log.info("probing on a window", extra={"start_s": window[0], "end_s": window[1]})
+        return self._probe_chain
+
+    @property
+    def probe_runs(self) -> int:
+        """Chain runs on the probe window (0 when probes run on the whole flight)."""
+        pc = self._probe_chain
+        return pc.runs if pc is not None and pc is not self else 0
+
+    def executions(self) -> tuple[Counter, defaultdict]:
+        """Stage executions and seconds, the probe window's included."""
+        runs, secs = Counter(self.stage_runs), defaultdict(float, self.stage_seconds)
+        if self._probe_chain is not None and self._probe_chain is not self:
+            runs.update({f"{k} (probe window)": v
+                         for k, v in self._probe_chain.stage_runs.items()})
+            for k, v in self._probe_chain.stage_seconds.items():
+                secs[f"{k} (probe window)"] += v
+        return runs, secs
+
+
+def slice_flight(flight, start_s: float, end_s: float):
+    """The flight between two GPS times (s): every stream cut to the window."""
+    from dataclasses import replace
+
+    streams = {k: v[(v["gps_time_s"] >= start_s) & (v["gps_time_s"] <= end_s)]
+               .reset_index(drop=True) for k, v in flight.streams.items()}
+    return replace(flight, streams=streams, report={**flight.report,
+                                                    "probe_window_s": [start_s, end_s]})
+
+
+def probe_window(nav: pd.DataFrame, length_s: float) -> tuple[float, float] | None:
+    """The airborne stretch of ``length_s`` holding the most kinds of manoeuvre for at least
+    a minute each (ties: the most time out of level flight); None for a shorter flight."""
+    from processing.diagnostics.streams import manoeuvre_context
+
+    t_all = nav["gps_time_s"].to_numpy()
+    if t_all.size < 2 or t_all[-1] - t_all[0] <= 1.5 * length_s:
+        return None
+    t = np.arange(t_all[0], t_all[-1], 1.0)
+    speed = np.interp(t, t_all, np.hypot(nav["vn_ms"].to_numpy(), nav["ve_ms"].to_numpy()))
+    kind = manoeuvre_context(nav, t)["manoeuvre"].to_numpy()
+    air = t[speed > 30.0]
+    if air.size == 0 or air[-1] - air[0] < length_s:
+        return None
+    best, best_score = None, None
+    for start in np.arange(air[0], air[-1] - length_s + 1.0, 60.0):
+        sel = (t >= start) & (t < start + length_s) & (speed > 30.0)
+        kinds, counts = np.unique(kind[sel], return_counts=True)
+        score = (int(np.sum(counts >= 60)), int(np.sum(counts[kinds != "level"])))
+        if best_score is None or score > best_score:
+            best, best_score = (float(start), float(start + length_s)), score
+    return best
 
 
 def default_stage_functions() -> dict:

@@ -20,7 +20,11 @@ Per iteration:
    (calibrations, positions, delays) are refined again with the new effect in the model,
    because a confounded parameter found first takes up part of the one found later;
 4. the loop stops when no candidate is significant, and lists the streams whose tests still
-   fail as structure that no catalogued effect explains, with where it lives.
+   fail as structure that no catalogued effect explains, with where it lives (stream,
+   component, band, manoeuvre, the aircraft motion it follows), and the candidates whose
+   streams ask for different values of them (the nearest catalogued effect, with the
+   disagreement stated). Streams of a stage that reports itself degraded are neither tested
+   nor listed as unexplained: they are listed under ``degraded``.
 """
 
 from __future__ import annotations
@@ -34,7 +38,14 @@ import numpy as np
 from scipy import stats
 
 from processing.diagnostics.residual_tests import ResidualStream, stream_tests
-from processing.diagnostics.score import ScoreResult, confounding, score_test, sensitivity
+from processing.diagnostics.score import (
+    ScoreResult,
+    by_stream,
+    confounding,
+    disagreement,
+    score_test,
+    sensitivity,
+)
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +65,9 @@ class ChainRun:
     streams: dict[str, ResidualStream]
     true_error: dict | None = None
     extra: dict = field(default_factory=dict)
+    #: streams whose stage is degraded or failed -> why: evidence of the stage's trouble,
+    #: not of missing physics, so no candidate is tested in them
+    degraded: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -85,9 +99,16 @@ class Candidate:
     #: a known delay) rather than a state the model estimates itself: such values are
     #: re-estimated when a later effect joins, because confounded parameters shift
     value_added: bool = False
+    #: where ``bounds`` come from: the reference installation, or a configuration file
+    bounds_source: str = "reference installation"
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
+
+    def range_text(self) -> str:
+        """The plausible range and where it comes from, for the report."""
+        rng = ", ".join(f"|{k}| <= {b:g}" for k, b in self.bounds.items())
+        return f"plausible {rng} ({self.bounds_source}; [plausibility] in aircraft.toml)"
 
     def margin_p_value(self, res: ScoreResult) -> float:
         """One-sided p-value that some parameter exceeds its negligible size (1 if none
@@ -145,10 +166,13 @@ def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
         eps.append(e)
         names.append(pname)
     chain.run(config, changed=cand.name)  # back to the current model's state
-    sens = sensitivity(base.streams, nudged, eps, cand.streams, refs=refs)
+    usable = [s for s in cand.streams if s not in base.degraded]
+    sens = sensitivity(base.streams, nudged, eps, usable, refs=refs)
     if sens.z0.size == 0 or not np.any(sens.g):
         return None, sens
-    return score_test(cand.name, names, sens), sens
+    res = score_test(cand.name, names, sens)
+    res.by_stream = by_stream(cand.name, names, sens)
+    return res, sens
 
 
 def _rss(run: ChainRun, streams: list[str]) -> float:
@@ -199,17 +223,21 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
     return config, run, res
 
 
-def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
-    """Streams whose residuals still fail, and where the failure lives.
+def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2) -> list[dict]:
+    """Streams whose residuals still fail, named by stream, component, band and manoeuvre.
 
     A stream with a predicted covariance (filter innovations) fails when its NIS is well
     above what the filter predicts; any stream fails when its mean is significantly off zero
-    (standard error from the effective sample size). Colour alone is not a failure here:
-    residuals of smoothed processes and of the air's own turbulence are coloured by nature;
-    it is named in the description where a failure is reported.
+    (standard error from the effective sample size), or when it follows the aircraft's own
+    motion (a correlation of at least ``min_r`` with a body rate or an acceleration). Colour
+    alone is not a failure here: residuals of smoothed processes and of the air's own
+    turbulence are coloured by nature; it is named where a failure is reported. Streams of a
+    degraded stage are left out (:func:`degraded_list` names them).
     """
     out = []
     for name, st in run.streams.items():
+        if name in run.degraded:
+            continue
         t = stream_tests(st)
         nis = t["nis"]
         predicted = "std" not in st.meta
@@ -217,29 +245,48 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6) -> list[dict]:
             nis["mean_nis"] > 2.0 * nis["expected"]
         biased = [c for c, v in t["components"].items()
                   if v["mean"] and v["mean"]["p_value"] < p_floor]
-        if not (bad_nis or biased):
+        motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r]
+        if not (bad_nis or biased or motion):
             continue
-        colored = [c for c, v in t["components"].items()
-                   if v["ljung_box"]["p_value"] < p_floor]
-        where = t["by_manoeuvre"][0]["manoeuvre"] if t["by_manoeuvre"] else "whole record"
-        bands = []
-        for c, v in t["components"].items():
-            for b in v["bands"]:
-                if b["power_ratio"] > 2.0:
-                    bands.append(f"{c} {b['band_hz'][0]:.2g}-{b['band_hz'][1]:.2g} Hz")
-        desc = []
-        if bad_nis:
-            desc.append(f"NIS {nis['mean_nis']:.2f} for {nis['expected']:.0f} expected")
-        if biased:
-            means = ", ".join(f"{c} {t['components'][c]['mean']['mean']:+.2f} std"
-                              for c in biased)
-            desc.append(f"biased ({means})")
-        if colored:
-            desc.append(f"coloured ({', '.join(colored)})")
-        extra = f"; excess power in {', '.join(bands[:3])}" if bands else ""
-        out.append({"stream": name, "description": "; ".join(desc), "where": where + extra,
-                    "note": "structure that no catalogued effect explains"})
+        out.append(_failure(name, t, bad_nis, biased, motion, p_floor))
     return out
+
+
+def _failure(name: str, t: dict, bad_nis: bool, biased: list, motion: list,
+             p_floor: float) -> dict:
+    """One unexplained entry: what fails, in which band and manoeuvre, and the text."""
+    nis = t["nis"]
+    colored = [c for c, v in t["components"].items() if v["ljung_box"]["p_value"] < p_floor]
+    manoeuvre = t["by_manoeuvre"][0]["manoeuvre"] if t["by_manoeuvre"] else None
+    bands = [{"component": c, "band_hz": b["band_hz"], "power_ratio": b["power_ratio"]}
+             for c, v in t["components"].items() for b in v["bands"] if b["power_ratio"] > 2.0]
+    bands.sort(key=lambda b: -b["power_ratio"])
+    desc = []
+    if bad_nis:
+        desc.append(f"NIS {nis['mean_nis']:.2f} for {nis['expected']:.0f} expected")
+    if biased:
+        means = ", ".join(f"{c} {t['components'][c]['mean']['mean']:+.2f} std" for c in biased)
+        desc.append(f"biased ({means})")
+    if motion:
+        desc.append("follows the aircraft's motion (" + ", ".join(
+            f"{m['component']} with {m['motion']}: r = {m['r']:+.2f}" for m in motion[:3]) + ")")
+    if colored:
+        desc.append(f"coloured ({', '.join(colored)})")
+    where = manoeuvre or "whole record"
+    if bands:
+        where += "; excess power in " + ", ".join(
+            f"{b['component']} {b['band_hz'][0]:.2g}-{b['band_hz'][1]:.2g} Hz" for b in bands[:3])
+    return {"stream": name, "description": "; ".join(desc), "where": where,
+            "manoeuvre": manoeuvre, "bands": bands[:3], "motion": motion[:3],
+            "components": sorted(set(biased) | {m["component"] for m in motion}),
+            "note": "structure that no catalogued effect explains"}
+
+
+def degraded_list(run: ChainRun) -> list[dict]:
+    """The streams left out because their stage is degraded, with the stage's reasons."""
+    return [{"stream": k, "reason": v,
+             "note": "a degraded stage, not missing physics: no effect is tested here"}
+            for k, v in sorted(run.degraded.items())]
 
 
 def _replay(config: Any, history: list, skip: int | None = None) -> Any:
@@ -279,13 +326,16 @@ def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[
 
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
                 min_explained: float = 0.001, max_iterations: int = 6,
-                on_iteration=None) -> dict:
+                on_iteration=None, runs: dict | None = None) -> dict:
     """Run the loop (see module docstring); returns the diagnosis document.
 
     ``on_iteration(iteration, run_before, run_after)`` is called after each addition (for
-    figures).
+    figures); ``runs``, if given, receives the first and last ChainRun ("initial", "final").
     """
     run = chain.run(config)
+    initial_run = run
+    # A chain may probe on a part of the flight (a long flight repeats its manoeuvres).
+    pchain = chain.for_probes(run) if hasattr(chain, "for_probes") else chain
     initial = summarise(run)
     start = config
     history: list = []  # (candidate, estimate) in the order added
@@ -296,8 +346,9 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         if not pending:
             break
         results: list[tuple[Candidate, ScoreResult, Any]] = []
+        pbase = run if pchain is chain else pchain.run(config)
         for cand in pending:
-            res, sens = probe(chain, config, run, cand)
+            res, sens = probe(pchain, config, pbase, cand)
             if res is not None:
                 results.append((cand, res, sens))
         threshold = alpha / max(len(pending), 1)
@@ -306,7 +357,10 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                             "explained_fraction": r.explained_fraction,
                             "parameters": r.parameters, "uncertainty": r.uncertainty,
                             "plausible": c.plausible(r.parameters),
-                            "beyond_negligible_p": c.margin_p_value(r)}
+                            "range": c.range_text(),
+                            "beyond_negligible_p": c.margin_p_value(r),
+                            "by_stream": r.by_stream,
+                            "disagreement": disagreement(r.by_stream)}
                            for c, r, _ in ranked])
         significant = [(c, r, s) for c, r, s in ranked
                        if r.p_value < threshold and r.explained_fraction >= min_explained
@@ -318,7 +372,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             break
         added = None
         for k, (cand, res, sens) in enumerate(significant):
-            new_config, new_run, res = refine(chain, config, cand, res)
+            new_config, new_run, res = refine(pchain, config, cand, res)
             at_bound = any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
                            for p, b in cand.bounds.items())
             if not at_bound:
@@ -326,11 +380,13 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                 break
             # Refined to the edge of its plausible range: the structure is not this effect.
             rejected.append({"effect": cand.name, "parameters": dict(res.parameters),
-                             "p_value": res.p_value})
-            chain.run(config, changed=cand.name)
+                             "p_value": res.p_value, "range": cand.range_text()})
+            pchain.run(config, changed=cand.name)
         if added is None:
             break
         k, cand, res, sens, new_config, new_run = added
+        if pchain is not chain:
+            new_run = chain.run(new_config, changed=cand.name)
         conf = [{"effect": c.name, **confounding(sens, s)}
                 for c, _, s in significant[k + 1:k + 4]]
         before = summarise(run)
@@ -340,8 +396,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         added_results.append(res)
         changes = []
         if any(c.value_added and c.parameters for c, _ in history[:-1]):
-            config, rerun, changes = reestimate(chain, start, history, added_results)
-            run = rerun or chain.run(config)
+            config, rerun, changes = reestimate(pchain, start, history, added_results)
+            run = rerun if rerun is not None and pchain is chain else chain.run(config)
         iterations.append({
             "effect": cand.name,
             "signature": cand.signature,
@@ -359,6 +415,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
             "streams": cand.streams,
             "re_estimated": changes,
+            # the streams' own estimates, when they differ: the structure is not all this
+            "disagreement": disagreement(res.by_stream),
         })
         if cand.model_estimate is not None and iterations[-1]["in_model_estimate"] is not None:
             iterations[-1]["score_estimate"] = dict(res.parameters)
@@ -373,7 +431,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         left.append({"stream": stream,
                      "description": f"significant for {r['effect']} (p = {r['p_value']:.2g}) "
                                     f"but its estimate runs to the edge of the plausible "
-                                    f"range {r['parameters']}",
+                                    f"range {r['parameters']}: {r['range']}",
                      "where": "whole record",
                      "note": "structure that no catalogued effect explains"})
     for row in (tested_log[-1] if tested_log else []):
@@ -382,13 +440,25 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                                                    if c.name == row["effect"])),
                          "description": f"correlates with the signature of {row['effect']} "
                                         f"(p = {row['p_value']:.2g}) but only at an "
-                                        f"implausible value {row['parameters']}",
+                                        f"implausible value {row['parameters']}: "
+                                        f"{row['range']}",
                          "where": "whole record",
                          "note": "structure that no catalogued effect explains"})
+    for row in (tested_log[-1] if tested_log else []):
+        if row["p_value"] < alpha and row["disagreement"] and row["plausible"]:
+            left.append({"stream": ", ".join(row["by_stream"]),
+                         "description": f"nearest catalogued effect {row['effect']} (p = "
+                                        f"{row['p_value']:.2g}), but the streams disagree: "
+                                        f"{row['disagreement']}",
+                         "where": "whole record",
+                         "note": "structure that no catalogued effect explains"})
+    if runs is not None:
+        runs.update({"initial": initial_run, "final": run})
     return {
         "iterations": iterations,
         "tested": tested_log,
         "unexplained": left,
+        "degraded": degraded_list(run),
         "initial": initial,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at

@@ -121,6 +121,44 @@ def band_excess(z: np.ndarray, rate_hz: float, bands_hz=None) -> list[dict]:
     return out
 
 
+#: the aircraft's own motion a residual is tested against (columns of a stream's context)
+MOTION = {"p_dps": "roll rate", "q_dps": "pitch rate", "r_dps": "yaw rate",
+          "accel_along_ms2": "acceleration along the track",
+          "accel_down_ms2": "vertical acceleration"}
+
+
+def motion_correlation(z: np.ndarray, context: pd.DataFrame | None, components: list[str],
+                       max_lag: int = 50) -> list[dict]:
+    """Correlation of each normalised residual component with the aircraft's own motion.
+
+    The classic check of an air-data system (pitch and yaw oscillations in still air): a
+    correct model leaves a wind that does not follow the aircraft's rates and accelerations.
+    The p-value uses Fisher's z with an effective sample size from both series'
+    autocorrelations (Bartlett), since both are smooth. Rows: component, regressor, r, p.
+    """
+    if context is None:
+        return []
+    out = []
+    for col, label in MOTION.items():
+        if col not in context:
+            continue
+        x = context[col].to_numpy(float)
+        for k, comp in enumerate(components):
+            zk = z[:, k]
+            ok = np.isfinite(x) & np.isfinite(zk)
+            if ok.sum() < 50 or np.std(x[ok]) == 0 or np.std(zk[ok]) == 0:
+                continue
+            a, b = zk[ok], x[ok]
+            r = float(np.corrcoef(a, b)[0, 1])
+            lags = min(max_lag, a.size - 2)
+            rho = autocorrelation(a, lags) * autocorrelation(b, lags)
+            n_eff = a.size / max(1.0 + 2.0 * float(np.sum(rho)), 1.0)
+            zf = np.arctanh(np.clip(r, -0.999999, 0.999999)) * np.sqrt(max(n_eff - 3.0, 1.0))
+            out.append({"component": comp, "motion": label, "column": col, "r": r,
+                        "n_eff": float(n_eff), "p_value": float(2 * stats.norm.sf(abs(zf)))})
+    return sorted(out, key=lambda d: d["p_value"])
+
+
 def manoeuvre_breakdown(z: np.ndarray, context: pd.DataFrame | None) -> list[dict]:
     """Mean NIS per manoeuvre class, so a misfit can be placed."""
     if context is None or "manoeuvre" not in context:
@@ -154,6 +192,7 @@ def stream_tests(stream: ResidualStream, lags: int = 20) -> dict:
         "components": comps,
         "nis": nis_test(z) if z.size else {},
         "by_manoeuvre": manoeuvre_breakdown(z, ctx) if z.size else [],
+        "motion": motion_correlation(z, ctx, stream.components) if z.size else [],
     }
 
 

@@ -104,8 +104,90 @@ def _ranking(tested: list[dict]) -> str:
             f"{rows}</table>")
 
 
+def _changed(before: pd.DataFrame | None, after: pd.DataFrame | None, cols: dict,
+             good_bits: int) -> dict:
+    """Mean and RMS of after minus before per column, on samples good in both (after
+    interpolated to the before times: a delay moves the sample times)."""
+    if before is None or after is None or not len(before) or not len(after):
+        return {}
+    tb, ta = before["gps_time_s"].to_numpy(), after["gps_time_s"].to_numpy()
+    ok_b = (before["qc_flags"].to_numpy() & good_bits) == 0
+    ok_a = (after["qc_flags"].to_numpy() & good_bits) == 0
+    out = {}
+    for col, label in cols.items():
+        a = np.where(ok_a, after[col].to_numpy(float), np.nan)
+        d = np.interp(tb, ta, a) - before[col].to_numpy(float)
+        d = d[ok_b & np.isfinite(d)]
+        if d.size:
+            out[label] = {"mean": float(np.mean(d)), "rms": float(np.sqrt(np.mean(d**2)))}
+    return out
+
+
+def product_change(initial, final) -> dict:
+    """What the loop changed in the wind (m/s) and the static temperature (degC): the final
+    model's products minus the starting model's."""
+    si, sf = (r.extra.get("state") if r is not None else None for r in (initial, final))
+    if si is None or sf is None:
+        return {}
+    wind = _changed(si.products.get("wind"), sf.products.get("wind"),
+                    {"u_ms": "wind_u_ms", "v_ms": "wind_v_ms", "w_ms": "wind_w_ms"}, 0b111111)
+    temp = _changed(si.products.get("temperature"), sf.products.get("temperature"),
+                    {"static_temperature_c": "static_temperature_c"}, 0b11111)
+    return {**wind, **temp}
+
+
+def not_ok_stages(final) -> dict:
+    """Stages of the final run that are not ok (``report["stages"]``)."""
+    state = final.extra.get("state") if final is not None else None
+    stages = state.report.get("stages", {}) if state is not None else {}
+    return {k: v for k, v in stages.items() if v.get("status") in ("degraded", "failed")}
+
+
+def summary_html(doc: dict) -> str:
+    """The report's first lines: found, how sure, what it changed, what is left, degraded."""
+    its = doc["iterations"]
+    final = doc.get("final_estimates", {})
+    if its:
+        found = "; ".join(
+            f"<b>{html.escape(it['effect'])}</b> "
+            + (_fmt(final.get(it["effect"]) or it["parameters"]) + " &plusmn; "
+               + _fmt(it["uncertainty"]) if it["parameters"] else "(switched on)")
+            + f" (p = {it['p_value']:.2g} against {it['threshold']:.2g}; explains "
+              f"{100 * it['explained_fraction']:.1f} % of the residual power"
+            + "".join(f"; confounded with {html.escape(c['effect'])}, correlation "
+                      f"{c['correlation']:.2f}" for c in it.get("confounded_with", []))
+            + (f"; {html.escape(it['disagreement'])}" if it.get("disagreement") else "")
+            + ")" for it in its)
+    else:
+        last = sorted(doc["tested"][-1], key=lambda r: r["p_value"])[:1] if doc["tested"] \
+            else []
+        near = (f" (nearest: {html.escape(last[0]['effect'])}, p = {last[0]['p_value']:.2g})"
+                if last else "")
+        found = f"nothing: no candidate is significant at {doc['alpha']} per iteration{near}"
+    change = doc.get("product_change", {})
+    changed = ", ".join(f"{html.escape(k)} mean {v['mean']:+.3f}, RMS {v['rms']:.3f}"
+                        for k, v in change.items()) or "nothing (no effect added)"
+    te_b = doc["initial"].get("true_error", {})
+    te_a = its[-1]["after"].get("true_error", {}) if its else te_b
+    truth = ", ".join(f"{html.escape(m)} {_fmt(te_b.get(m))} &rarr; {_fmt(te_a.get(m))}"
+                      for m in te_b if m.startswith(("wind", "temperature")))
+    truth = f"<li>true errors before &rarr; after: {truth}</li>" if truth else ""
+    left = "; ".join(f"<b>{html.escape(u['stream'])}</b>: {html.escape(u['description'])} "
+                     f"({html.escape(u['where'])})" for u in doc["unexplained"]) or "nothing"
+    stages = doc.get("stages_not_ok", {})
+    bad = "; ".join(f"<b>{html.escape(k)}</b> {html.escape(v['status'])} "
+                    f"({html.escape('; '.join(v.get('reasons', [])))})"
+                    for k, v in stages.items())
+    bad = (f"{bad}: their residuals were not tested for effects" if bad else
+           "none (every stage ok)")
+    return (f"<ul id='summary'><li>found: {found}</li>"
+            f"<li>changed in the products (final minus starting model): {changed}</li>{truth}"
+            f"<li>unexplained: {left}</li><li>degraded stages: {bad}</li></ul>")
+
+
 def write_html(doc: dict, folder: Path) -> Path:
-    """A human-readable page of one flight's diagnosis."""
+    """A human-readable page of one flight's diagnosis; its first lines say what was found,
+    how sure, what it changed, what is left unexplained and which stages were degraded."""
     rows = []
     tested = doc.get("tested", [])
     for k, it in enumerate(doc["iterations"], 1):
@@ -139,7 +221,7 @@ def write_html(doc: dict, folder: Path) -> Path:
         "<li>nothing significant left in any stream</li>"
     page = (f"<html><head><meta charset='utf-8'><title>diagnosis {doc['flight_id']}</title>"
             f"</head><body><h1>Closed-loop diagnosis, flight {doc['flight_id']}</h1>"
-            f"<p>processing {doc['processing_version']}; false-alarm level "
+            f"{summary_html(doc)}<p>processing {doc['processing_version']}; false-alarm level "
             f"{doc['alpha']} per iteration</p>{''.join(rows) or '<p>no effect was added</p>'}"
             f"<h2>Left unexplained</h2><ul>{left}</ul></body></html>")
     path = folder / "report.html"
@@ -158,9 +240,14 @@ def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
         figures.append(folder / f"iteration_{len(figures) + 1}.png")
         _figure(before, after, it, figures[-1])
 
-    doc = closed_loop(chain, config, candidates or catalogue(), alpha=alpha, on_iteration=draw)
+    runs: dict = {}
+    doc = closed_loop(chain, config, candidates or catalogue(config),
+                      alpha=alpha, on_iteration=draw, runs=runs)
     doc = {"flight_id": flight.flight_id, "processing_version": PROCESSING_VERSION,
-           "truth_available": truth is not None, "chain_runs": chain.runs, **doc}
+           "truth_available": truth is not None, "chain_runs": getattr(chain, "runs", None),
+           "product_change": product_change(runs.get("initial"), runs.get("final")),
+           "stages_not_ok": not_ok_stages(runs.get("final")),
+           "probe_window_s": getattr(chain, "probe_window", None), **doc}
     write_json_atomic(_clean(doc), folder / "diagnosis.json")
     write_html(doc, folder)
     return doc

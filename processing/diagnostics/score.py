@@ -40,6 +40,15 @@ class Sensitivity:
     #: (N,) int64 identity of each row (stream, time to 0.1 ms, component), to compare two
     #: candidates' sensitivities on the rows both have
     key: np.ndarray | None = None
+    #: (N,) the stream of each row
+    stream_of: np.ndarray | None = None
+
+    def rows(self, mask: np.ndarray) -> Sensitivity:
+        """The rows selected by ``mask``."""
+        key = None if self.key is None else self.key[mask]
+        of = None if self.stream_of is None else self.stream_of[mask]
+        return Sensitivity(self.z0[mask], self.g[mask], self.group[mask], self.manoeuvre[mask],
+                           self.streams, key, of)
 
 
 @dataclass
@@ -56,6 +65,9 @@ class ScoreResult:
     total_rss: float
     samples: int
     streams: list[str]
+    #: per stream: the same test on that stream's rows alone (``by_stream``), when the
+    #: signature lives in more than one
+    by_stream: dict = field(default_factory=dict)
 
     @property
     def explained_fraction(self) -> float:
@@ -78,7 +90,7 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
     ``refs`` defaults to the base run for every parameter.
     """
     refs = refs or [base] * len(nudged)
-    z_parts, g_parts, grp, man, used, keys = [], [], [], [], [], []
+    z_parts, g_parts, grp, man, used, keys, names = [], [], [], [], [], [], []
     offset = 0
     for name in streams:
         if name not in base:
@@ -111,13 +123,45 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
         m = (b.context["manoeuvre"].to_numpy()[keep] if b.context is not None
              and "manoeuvre" in b.context else np.full(keep.size, "", dtype=object))
         man.append(np.repeat(m, k))
+        names.append(np.full(keep.size * k, name, dtype=object))
         offset += keep.size + 1000  # keep streams apart in the autocorrelation
         used.append(name)
     if not z_parts:
         return Sensitivity(np.zeros(0), np.zeros((0, len(eps))), np.zeros(0, int),
                            np.zeros(0, object), [])
     return Sensitivity(np.concatenate(z_parts), np.concatenate(g_parts), np.concatenate(grp),
-                       np.concatenate(man), used, np.concatenate(keys))
+                       np.concatenate(man), used, np.concatenate(keys), np.concatenate(names))
+
+
+def by_stream(effect: str, names: list[str], sens: Sensitivity) -> dict:
+    """The score test on each stream's rows alone: what each stream asks for."""
+    if sens.stream_of is None or len(sens.streams) < 2:
+        return {}
+    out = {}
+    for name in sens.streams:
+        r = score_test(effect, names, sens.rows(sens.stream_of == name))
+        out[name] = {"parameters": r.parameters, "uncertainty": r.uncertainty,
+                     "p_value": r.p_value}
+    return out
+
+
+def disagreement(per_stream: dict, sigmas: float = 4.0) -> str | None:
+    """A sentence when two streams ask for values of a parameter more than ``sigmas``
+    combined standard deviations apart, at least one of them significantly non-zero."""
+    items = list(per_stream.items())
+    for i, (a, ra) in enumerate(items):
+        for b, rb in items[i + 1:]:
+            for k, va in ra["parameters"].items():
+                vb = rb["parameters"].get(k)
+                sa, sb = ra["uncertainty"].get(k), rb["uncertainty"].get(k)
+                if not all(np.isfinite(x) for x in (va, vb, sa, sb)):
+                    continue
+                sep = abs(va - vb) / max(np.hypot(sa, sb), 1e-300)
+                loud = max(abs(va) / max(sa, 1e-300), abs(vb) / max(sb, 1e-300))
+                if sep > sigmas and loud > sigmas:
+                    return (f"{a} asks for {k} = {va:.3g} +- {sa:.2g}, {b} for "
+                            f"{vb:.3g} +- {sb:.2g} ({sep:.0f} sigma apart)")
+    return None
 
 
 def newey_west(u: np.ndarray, group: np.ndarray, lags: int) -> np.ndarray:
@@ -182,8 +226,7 @@ def confounding(a: Sensitivity, b: Sensitivity) -> dict:
     """
     if a.key is not None and b.key is not None:
         _, ia, ib = np.intersect1d(a.key, b.key, return_indices=True)
-        a = Sensitivity(a.z0[ia], a.g[ia], a.group[ia], a.manoeuvre[ia], a.streams, a.key[ia])
-        b = Sensitivity(b.z0[ib], b.g[ib], b.group[ib], b.manoeuvre[ib], b.streams, b.key[ib])
+        a, b = a.rows(ia), b.rows(ib)
     n = min(len(a.z0), len(b.z0))
     if n == 0 or len(a.z0) != len(b.z0):
         return {"correlation": float("nan"), "separating_manoeuvres": [],

@@ -47,9 +47,17 @@ def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame |
     k = max(int(round(2.0 / max(np.median(np.diff(tn)), 1e-3))), 1)
     accel = np.convolve(accel, np.ones(k) / k, mode="same")
     acc = np.interp(t, tn, accel)
-    vz = np.interp(t, tn, nav["vd_ms"].to_numpy())
-    return pd.DataFrame({"manoeuvre": classify_manoeuvres(roll, acc, -vz), "roll_deg": roll,
-                         "accel_along_ms2": acc})
+    vd = nav["vd_ms"].to_numpy()
+    vz = np.interp(t, tn, vd)
+    ctx = {"manoeuvre": classify_manoeuvres(roll, acc, -vz), "roll_deg": roll,
+           "accel_along_ms2": acc,
+           "accel_down_ms2": np.interp(t, tn, np.convolve(np.gradient(vd, tn), np.ones(k) / k,
+                                                          mode="same"))}
+    # Body rates for the residuals' correlation with the aircraft's own motion.
+    for axis in "pqr":
+        if f"{axis}_rads" in nav:
+            ctx[f"{axis}_dps"] = np.degrees(np.interp(t, tn, nav[f"{axis}_rads"].to_numpy()))
+    return pd.DataFrame(ctx)
 
 
 def gps_velocity_stream(res: pd.DataFrame, nav: pd.DataFrame | None) -> ResidualStream:
@@ -260,6 +268,29 @@ def temperature_stream(res: pd.DataFrame, std_c: float | None = None) -> Residua
                           rate_hz=20.0, meta={"std": std_c})
 
 
+#: the stage whose result each residual stream tests (probe_accel: see chain_streams)
+STREAM_STAGE = {"gps_velocity": "navigation", "attitude_fix": "navigation",
+                "carrier_phase": "navigation", "probe_rigid": "navigation",
+                "probe_accel": "navigation", "wind": "wind", "temperature": "temperature",
+                "temperature_level": "temperature"}
+
+
+def degraded_streams(state, streams: dict[str, ResidualStream]) -> dict[str, str]:
+    """Streams whose stage is degraded or failed (``report["stages"]``), with the reason.
+
+    Their residuals show the stage's trouble, not missing physics: the loop neither tests
+    candidates in them nor lists them as unexplained structure.
+    """
+    health = state.report.get("stages", {})
+    out = {}
+    for name, st in streams.items():
+        stage = st.meta.get("stage", STREAM_STAGE.get(name))
+        h = health.get(stage)
+        if h and h.get("status") in ("degraded", "failed"):
+            out[name] = f"{stage} stage {h['status']} ({'; '.join(h.get('reasons', []))})"
+    return out
+
+
 def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStream]:
     """Every residual stream a processed FlightState offers."""
     fixed_std = fixed_std or {}
@@ -276,6 +307,7 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
     if "flex_innovations" in res and len(res["flex_innovations"]):
         out["probe_accel"] = probe_accel_stream(res["flex_innovations"], nav,
                                                 adp_stamp_shift_s(state.config))
+        out["probe_accel"].meta["stage"] = "flexure"
     rigid = rigid_probe_residual(state)
     if "probe_accel" not in out and not state.config.models("wing_flex"):
         pa = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_accel"))
