@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from processing.diagnostics.loop import Candidate, ChainRun, closed_loop
@@ -309,3 +310,65 @@ def test_probes_on_a_window_find_the_effect_and_report_the_whole_flight():
     assert chain.full_runs == 1 + len(d["iterations"])
     whole = ToyChain(chain.data).run(replace(ToyConfig(), model=d["final_model"]))
     assert first["after"]["true_error"] == whole.true_error
+
+
+class TwoSensorToyChain:
+    """Two velocity sensors on one toy: the first lags by the data's lag, the second not.
+
+    A lag candidate whose signature lives in both streams: the first asks for the lag, the
+    second denies it (as the wind may ask for an air-data delay that the probe's own
+    accelerometers deny)."""
+
+    def __init__(self, lagged, prompt):
+        self.a, self.b = ToyChain(lagged), ToyChain(prompt)
+
+    def run(self, config, changed=None):
+        ra, rb = self.a.run(config), self.b.run(config)
+        s = rb.streams["velocity"]
+        second = ResidualStream("velocity_2", s.time_s, s.values, s.std, s.components,
+                                rate_hz=s.rate_hz)
+        return ChainRun({"velocity": ra.streams["velocity"], "velocity_2": second},
+                        true_error=ra.true_error)
+
+
+def test_streams_that_ask_for_different_values_are_stated():
+    lag = replace(toy_catalogue()[0], streams=["velocity", "velocity_2"])
+    chain = TwoSensorToyChain(toy_data(1, 0.07, 0.0), toy_data(2, 0.0, 0.0))
+    d = closed_loop(chain, ToyConfig(), [lag], alpha=0.01, max_iterations=1)
+    row = d["tested"][0][0]
+    per = row["by_stream"]
+    assert per["velocity"]["parameters"]["ms"] == pytest.approx(
+        70.0, abs=4 * per["velocity"]["uncertainty"]["ms"] + 1.0)
+    assert abs(per["velocity_2"]["parameters"]["ms"]) < 4 * per["velocity_2"]["uncertainty"][
+        "ms"] + 1.0
+    assert row["disagreement"].startswith("velocity asks for ms = ")
+    said = [it.get("disagreement") for it in d["iterations"]] + [
+        u["description"] for u in d["unexplained"]]
+    assert any(s and "velocity_2 for" in s for s in said)
+
+
+def test_a_wind_that_follows_the_pitch_rate_is_unexplained_structure_named_by_motion():
+    """Residuals with 0.5 x the pitch rate (pitch oscillations at 0.1 Hz in 30 s bursts) in
+    w: listed as following the pitch rate, r near the value the mix implies."""
+    from processing.diagnostics.loop import unexplained
+
+    rng = np.random.default_rng(3)
+    t = np.arange(3600.0)
+    q = np.where((t // 300) % 2 == 0, 2.0 * np.sin(2 * np.pi * 0.1 * t), 0.0)
+    w = 0.5 * q + rng.normal(size=t.size)
+    vals = np.column_stack([rng.normal(size=t.size), rng.normal(size=t.size), w])
+    ctx = pd.DataFrame({"manoeuvre": np.where(q != 0, "pitch_oscillation", "level"),
+                        "q_dps": q, "p_dps": rng.normal(size=t.size)})
+    st = ResidualStream("wind", t, vals, np.ones_like(vals), ["u", "v", "w"], ctx, 1.0,
+                        {"std": [1.0, 1.0, 1.0]})
+    left = unexplained(ChainRun({"wind": st}))
+    assert [u["stream"] for u in left] == ["wind"]
+    m = left[0]["motion"][0]
+    assert (m["component"], m["motion"]) == ("w", "pitch rate")
+    # r of 0.5 q + noise with q's variance 1 (half the time 2 sin): 0.5 / sqrt(1.25) = 0.45
+    assert m["r"] == pytest.approx(0.45, abs=0.05)
+    assert left[0]["manoeuvre"] == "pitch_oscillation"
+    assert "follows the aircraft's motion (w with pitch rate" in left[0]["description"]
+    clean = ResidualStream("wind", t, rng.normal(size=vals.shape), np.ones_like(vals),
+                           ["u", "v", "w"], ctx, 1.0, {"std": [1.0, 1.0, 1.0]})
+    assert unexplained(ChainRun({"wind": clean})) == []
