@@ -58,21 +58,17 @@ Measurements at each GPS epoch t_n (processed at the first IMU sample t_k >= t_n
     vertical rows are replaced by their half-sum (which carries the flexure variance) and
     half-difference (which does not), keeping the scalar updates exact.
 
-  ``dual`` is the default, chosen by measurement (``validation/navigation.py``, calibration
-  flight seed 3, all effects on): horizontal velocity error 0.018 m/s forward / 0.0085 m/s
-  smoothed against 0.026 / 0.013 for ``rigid`` and 0.076 / 0.048 for ``average``; heading
-  0.109 / 0.071 deg against 0.102 / 0.067 (``rigid``), i.e. the same within the scatter of
-  a nearly unobservable state. ``rigid`` takes roll and yaw rate from 2.5 cm/s GPS noise
-  over an 18 m baseline (0.1 deg/s per epoch) where the gyros are a hundred times better,
-  and it needs both boards at every epoch; ``dual`` uses the gyro rates and keeps working
-  on one antenna when the other is masked in a turn.
+  ``dual`` is the default: ``rigid`` takes roll and yaw rate from a few cm/s of GPS noise
+  over an 18 m baseline (about 0.1 deg/s per epoch) where the gyros are a hundred times
+  better, and it needs both boards at every epoch; ``dual`` uses the gyro rates and keeps
+  working on one antenna when the other is masked in a turn. ``python -m
+  validation.navigation`` prints the three side by side.
 
 * position (optional, 1 Hz): the mean antenna position less the mean lever arm. Its metre-
   level errors are correlated over minutes, so it is given the variance of white noise with
-  the same low-frequency spectrum (``2 sigma^2 tau / interval``): it ties the position to GPS
-  without pretending to more. Measured on the calibration flight: the vertical velocity is
-  unchanged with or without it (0.005 m/s smoothed), the height of the product is 0.36 m RMS
-  from the truth with it and 5.9 m without, so it is on by default.
+  the same low-frequency spectrum (``2 sigma^2 tau / interval``, ``tau`` the declared
+  ``position_corr_time_s``): it ties the position (and the height of the product) to GPS
+  without pretending to more; ``validation.navigation`` prints the errors with and without.
 * attitude fixes from filter 2 (optional): roll and heading at the epoch.
 
 Measurement noise: the receiver's own speed accuracy ``sacc_ms`` (floored), vertical times
@@ -86,6 +82,7 @@ The per-sample loop is compiled by numba (``@njit(cache=True)``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -127,12 +124,33 @@ AIRBORNE_TRACK_SIGMA_DEG = 25.0
 
 @dataclass
 class Filter1Options:
-    """Switches and tuning of filter 1 (units in the names).
+    """Switches and tuning of filter 1 (units in the names); every field is a setting of
+    the aircraft's ``[imu]`` table.
 
     The extension switches follow the effect names of spec/interface.md; build them from an
-    aircraft configuration with :meth:`from_config`. Noise defaults are those of the MEMS
-    class of IMU the reference installation carries (0.3 deg/sqrt(h) angle random walk,
-    0.06 m/s/sqrt(h) velocity random walk, turn-on biases of tens of deg/h and a few mg).
+    aircraft configuration with :meth:`from_config`. The noise defaults are what a user of
+    the equipment class declares from its data sheets and the paper, not a simulator's
+    processes:
+
+    * gyro angle random walk 0.4 deg/sqrt(h): MEMS IMUs of this class specify 0.2-0.3
+      deg/sqrt(h); the airframe's vibration adds to it. Velocity random walk 0.1 m/s/sqrt(h)
+      (data sheets 0.03-0.1, same reasoning).
+    * turn-on biases 60 deg/h and 6 mg (1 sigma, data-sheet turn-on and temperature ranges
+      of 10-100 deg/h and 1-10 mg); in-run drift as random walks of 0.3 deg/h/sqrt(s) and
+      2e-3 mg/sqrt(s) (bias instability of some deg/h and tenths of a mg over an hour);
+      cross-axis 2 mrad (uncalibrated triads are aligned to about 0.1 deg).
+    * GPS velocity lag (Eq. 28): prior 70 +- 50 ms (the paper's Fig. 8: mean 70 ms, range
+      40-120 ms); a random walk of 1.3e-3 s/sqrt(s) lets it move about 10 ms in a minute,
+      which the receiver's filtering can do with the dynamics.
+    * GPS velocity noise: the receiver's reported speed accuracy, floored at 2 cm/s, the
+      vertical twice the horizontal (a GPS geometry ratio of 1.5-2).
+    * GPS position errors correlated over ``position_corr_time_s`` = 600 s: stand-alone
+      position errors (ionosphere, troposphere, orbits and clocks) decorrelate over ten
+      minutes to an hour; the longer time is the cautious choice (it weights the position
+      less); the vertical accuracy 1.7 x the reported horizontal.
+    * wing flexure at the antennas, when the wing's flex is modelled: the half-sum vertical
+      row carries ``wing_flex_vertical_sigma_ms`` = 0.25 m/s, the flex vertical velocity the
+      paper removes at the wing tip (section 8).
     """
 
     gyro_bias: bool = True
@@ -146,8 +164,8 @@ class Filter1Options:
     fixed_gps_lag_s: float = 0.0  # lag applied (not estimated) when gps_lag is off
     initial_gps_lag_s: float = 0.07
     initial_gps_lag_sigma_s: float = 0.05
-    gps_lag_rw_s_per_sqrt_s: float = 2.7e-3  # OU of 15 ms over 60 s: sqrt(2 s^2 / tau)
-    gyro_arw_deg_sqrt_h: float = 0.3
+    gps_lag_rw_s_per_sqrt_s: float = 1.3e-3
+    gyro_arw_deg_sqrt_h: float = 0.4
     accel_vrw_ms_sqrt_h: float = 0.1
     gyro_bias_sigma_deg_h: float = 60.0
     gyro_bias_rw_deg_h_sqrt_s: float = 0.3
@@ -165,9 +183,11 @@ class Filter1Options:
     init_position_sigma_m: float = 5.0
     vel_sigma_floor_ms: float = 0.02
     vertical_factor: float = 2.0
+    #: flexure variance of the vertical rows actually used (set by from_config)
     flex_vertical_sigma_ms: float = 0.0
+    wing_flex_vertical_sigma_ms: float = 0.25
     position_interval_s: float = 1.0
-    position_corr_time_s: float = 300.0
+    position_corr_time_s: float = 600.0
     vertical_position_factor: float = 1.7
     gate_probability: float = 1e-4
     max_consecutive_rejects: int = 5
@@ -186,7 +206,6 @@ class Filter1Options:
             accel_cross_axis=config.models("accel_cross_axis"),
             gps_lag=config.models("gps_lag"),
             antenna_lever_arm=config.models("antenna_lever_arm"),
-            flex_vertical_sigma_ms=0.12 if config.models("wing_flex") else 0.0,
         )
         # An aircraft's own IMU grade (an [imu] table of option names) replaces the defaults.
         unknown = set(config.imu) - {f.name for f in fields(cls)}
@@ -194,6 +213,9 @@ class Filter1Options:
             raise ConfigError(f"{config.source}: [imu] has unknown option(s) "
                               f"{', '.join(sorted(unknown))}")
         opts = replace(opts, **config.imu)
+        if "flex_vertical_sigma_ms" not in config.imu:
+            opts = replace(opts, flex_vertical_sigma_ms=opts.wing_flex_vertical_sigma_ms
+                           if config.models("wing_flex") else 0.0)
         known = config.known("gps_lag")
         if known and "ms" in known:
             opts = replace(opts, gps_lag=False, fixed_gps_lag_s=float(known["ms"]) / 1e3)
@@ -306,6 +328,97 @@ def process_noise(opts: Filter1Options, ix, n) -> np.ndarray:
         "gps_lag": opts.gps_lag_rw_s_per_sqrt_s,
     }
     return _diag_blocks(opts, ix, n, q) ** 2
+
+
+# ----------------------------------------------------------------------------- kernel records
+class KernelParams(NamedTuple):
+    """Scalar settings of the kernel (from :class:`Filter1Options`)."""
+
+    meas_mode: int  # MEAS_MODES value
+    record: bool
+    fixed_gps_lag_s: float
+    vel_sigma_floor_ms: float
+    vertical_factor: float
+    flex_vertical_sigma_ms: float
+    position_interval_s: float
+    position_corr_time_s: float
+    max_consecutive_rejects: int
+
+
+class KernelImu(NamedTuple):
+    """IMU samples: times (s), gyro rates (rad/s) and specific force (m/s^2), (N, 3)."""
+
+    t_s: np.ndarray
+    gyro_rads: np.ndarray
+    accel_ms2: np.ndarray
+
+
+class KernelEpochs(NamedTuple):
+    """GPS epochs and attitude fixes (M epochs, 2 boards), from ``_epoch_arrays``."""
+
+    t_s: np.ndarray  # (M,)
+    vel_ms: np.ndarray  # (2, M, 3) antenna velocity, NED
+    vel_sigma_ms: np.ndarray  # (2, M, 3) its reported accuracy
+    vel_ok: np.ndarray  # (2, M) bool
+    pos: np.ndarray  # (M, 3) mean antenna lat (rad), lon (rad), height (m)
+    pos_sigma_m: np.ndarray  # (M, 3) NED
+    pos_ok: np.ndarray  # (M,) bool
+    pos_lever_m: np.ndarray  # (M, 3) mean lever arm of the boards used, body
+    fix_z: np.ndarray  # (M, 4) roll, heading, filter 2's pitch, d heading / d pitch (rad)
+    fix_sigma: np.ndarray  # (M, 2) rad
+    fix_ok: np.ndarray  # (M,) bool
+    antenna_m: np.ndarray  # (2, 3) antenna positions, body
+
+
+class KernelNavOut(NamedTuple):
+    """Per IMU sample: nominal position, velocity, quaternion and rates (filled)."""
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    wib: np.ndarray
+    wnb: np.ndarray
+
+
+class KernelEpochOut(NamedTuple):
+    """Per epoch: what the smoother, the tables and the report read (filled)."""
+
+    k: np.ndarray
+    x: np.ndarray
+    p: np.ndarray
+    dt: np.ndarray
+    qx: np.ndarray
+    phi: np.ndarray
+    nom: np.ndarray
+    nu: np.ndarray
+    sd: np.ndarray
+    nis: np.ndarray
+    dof: np.ndarray
+    flag: np.ndarray
+    acc: np.ndarray
+    att: np.ndarray
+    rate: np.ndarray
+
+
+class KernelRecord(NamedTuple):
+    """Per epoch H, R, innovation, row count and Q_d (``record``; one dummy row otherwise)."""
+
+    h: np.ndarray
+    r: np.ndarray
+    z: np.ndarray
+    m: np.ndarray
+    q: np.ndarray
+
+
+def _epoch_out(mep: int, n: int) -> KernelEpochOut:
+    return KernelEpochOut(
+        k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
+        dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
+        nom=np.zeros((mep, 19)), nu=np.full((mep, 11), np.nan), sd=np.full((mep, 5), np.nan),
+        nis=np.zeros(mep), dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
+        acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
 
 
 # ----------------------------------------------------------------------------- kernel parts
@@ -626,23 +739,29 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _kernel(t, gyro, accel, k0, init, p0, qc, ix, sw, par, gate,
-            ep_t, ep_v, ep_sv, ep_vok, ep_pos, ep_psig, ep_pok, ep_pr, fx_z, fx_sig, fx_ok, r_ant,
-            o_lat, o_lon, o_h, o_v, o_q, o_wib, o_wnb,
-            e_k, e_x, e_p, e_dt, e_qx, e_phi, e_nom, e_nu, e_sd, e_nis, e_dof, e_flag, e_acc,
-            e_att, e_rate,
-            r_h, r_r, r_z, r_m, r_q):
+def _kernel(imu, k0, init, p0, qc, ix, par, gate, ep, o, e, r):
     """The filter loop over IMU samples k0..N-1 (see the module docstring).
 
-    ``sw``: [meas_mode, record]; ``par``: [fixed_lag_s, floor_ms, vertical_factor,
-    flex_sigma_ms, position_interval_s, pos_corr_time_s, (unused), max_rejects];
+    ``imu`` (:class:`KernelImu`), ``ep`` (:class:`KernelEpochs`) and ``par``
+    (:class:`KernelParams`) are the inputs; ``o`` (:class:`KernelNavOut`), ``e``
+    (:class:`KernelEpochOut`) and ``r`` (:class:`KernelRecord`) are filled in place;
     ``init``: lat, lon, h, vn, ve, vd, q0..q3, lag.
     """
+    t, gyro, accel = imu.t_s, imu.gyro_rads, imu.accel_ms2
+    ep_t, ep_v, ep_sv, ep_vok = ep.t_s, ep.vel_ms, ep.vel_sigma_ms, ep.vel_ok
+    ep_pos, ep_psig, ep_pok, ep_pr = ep.pos, ep.pos_sigma_m, ep.pos_ok, ep.pos_lever_m
+    fx_z, fx_sig, fx_ok, r_ant = ep.fix_z, ep.fix_sigma, ep.fix_ok, ep.antenna_m
+    o_lat, o_lon, o_h, o_v, o_q, o_wib, o_wnb = o.lat, o.lon, o.h, o.v, o.q, o.wib, o.wnb
+    e_k, e_x, e_p, e_dt, e_qx, e_phi, e_nom = e.k, e.x, e.p, e.dt, e.qx, e.phi, e.nom
+    e_nu, e_sd, e_nis, e_dof, e_flag = e.nu, e.sd, e.nis, e.dof, e.flag
+    e_acc, e_att, e_rate = e.acc, e.att, e.rate
+    r_h, r_r, r_z, r_m, r_q = r.h, r.r, r.z, r.m, r.q
     n = p0.shape[0]
     ia, iv, ip, ibg, img, iba, ima, il = ix[0], ix[1], ix[2], ix[3], ix[4], ix[5], ix[6], ix[7]
-    mode, record = sw[0], sw[1]
-    fixed_lag, floor, vfac, flex_sig = par[0], par[1], par[2], par[3]
-    pos_dt, pos_tau, max_rej = par[4], par[5], int(par[7])
+    mode, record = par.meas_mode, par.record
+    fixed_lag, floor, vfac = par.fixed_gps_lag_s, par.vel_sigma_floor_ms, par.vertical_factor
+    flex_sig, pos_dt = par.flex_vertical_sigma_ms, par.position_interval_s
+    pos_tau, max_rej = par.position_corr_time_s, par.max_consecutive_rejects
     lat, lon, h = init[0], init[1], init[2]
     vel = (init[3], init[4], init[5])
     qnb = (init[6], init[7], init[8], init[9])
@@ -1149,7 +1268,7 @@ def align(inputs: FilterInputs, opts: Filter1Options) -> Alignment:
 
 # ----------------------------------------------------------------------------- epochs
 def _epoch_arrays(inputs: FilterInputs, opts: Filter1Options, attitude_fix):
-    """Kernel arrays of the GPS epochs (and attitude fixes aligned to them)."""
+    """Kernel record of the GPS epochs (and attitude fixes aligned to them)."""
     gps = inputs.gps
     mep = gps.t_s.size
     vok = (gps.fix >= 3) & np.all(np.isfinite(gps.vel_ned), axis=2)
@@ -1192,11 +1311,9 @@ def _epoch_arrays(inputs: FilterInputs, opts: Filter1Options, attitude_fix):
             fsig[ii[use], 1] = given[use]
         fok[ii] = np.all(np.isfinite(fz[ii]), axis=1) & np.all(fsig[ii] > 0, axis=1)
         n_fix = int(fok.sum())
-    return dict(ep_t=gps.t_s.astype(float), ep_v=np.ascontiguousarray(vel),
-                ep_sv=np.ascontiguousarray(sv), ep_vok=np.ascontiguousarray(vok),
-                ep_pos=np.ascontiguousarray(pos), ep_psig=np.ascontiguousarray(psig),
-                ep_pok=pok, ep_pr=np.ascontiguousarray(pr), fx_z=fz, fx_sig=fsig,
-                fx_ok=fok), n_fix
+    c = np.ascontiguousarray
+    return KernelEpochs(gps.t_s.astype(float), c(vel), c(sv), c(vok), c(pos), c(psig), pok,
+                        c(pr), fz, fsig, fok, c(inputs.antenna_m, dtype=float)), n_fix
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -1352,37 +1469,27 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
     al = align(inputs, opts)
     imu = inputs.imu
     ep, n_fix = _epoch_arrays(inputs, opts, attitude_fix)
-    nt, mep = imu.t_s.size, ep["ep_t"].size
+    nt, mep = imu.t_s.size, ep.t_s.size
     lag0 = opts.initial_gps_lag_s if opts.gps_lag else opts.fixed_gps_lag_s
     init = np.concatenate([[al.lat_rad, al.lon_rad, al.height_m], al.v_ned,
                            sd.dcm_to_quaternion(al.c_nb), [lag0]])
     p0 = initial_covariance(opts, ix, n, al.heading_sigma_deg)
     qc = process_noise(opts, ix, n)
     mode = MEAS_MODES[opts.effective_mode()]
-    sw = np.array([mode, int(opts.record)], dtype=np.int64)
-    par = np.array([opts.fixed_gps_lag_s, opts.vel_sigma_floor_ms, opts.vertical_factor,
-                    opts.flex_vertical_sigma_ms, opts.position_interval_s,
-                    opts.position_corr_time_s, 1.0, float(opts.max_consecutive_rejects)])
-    o = {k: np.full(nt, np.nan) for k in ("lat", "lon", "h")}
-    o.update(v=np.full((nt, 3), np.nan), q=np.full((nt, 4), np.nan),
-             wib=np.full((nt, 3), np.nan), wnb=np.full((nt, 3), np.nan))
-    e = dict(k=np.full(mep, -1, np.int64), x=np.zeros((mep, n)), p=np.zeros((mep, n, n)),
-             dt=np.zeros(mep), qx=np.zeros((mep, 3)), phi=np.zeros((mep, n, n)),
-             nom=np.zeros((mep, 19)),
-             nu=np.full((mep, 11), np.nan), sd=np.full((mep, 5), np.nan), nis=np.zeros(mep),
-             dof=np.zeros(mep, np.int64), flag=np.zeros(mep, np.int64),
-             acc=np.zeros((mep, 3)), att=np.zeros((mep, 3)), rate=np.zeros((mep, 3)))
+    par = KernelParams(mode, bool(opts.record), float(opts.fixed_gps_lag_s),
+                       float(opts.vel_sigma_floor_ms), float(opts.vertical_factor),
+                       float(opts.flex_vertical_sigma_ms), float(opts.position_interval_s),
+                       float(opts.position_corr_time_s), int(opts.max_consecutive_rejects))
+    o = KernelNavOut(np.full(nt, np.nan), np.full(nt, np.nan), np.full(nt, np.nan),
+                     np.full((nt, 3), np.nan), np.full((nt, 4), np.nan),
+                     np.full((nt, 3), np.nan), np.full((nt, 3), np.nan))
+    eo = _epoch_out(mep, n)
     nr = mep if opts.record else 1
-    r = dict(h=np.zeros((nr, _MAX_ROWS, n)), r=np.zeros((nr, _MAX_ROWS)),
-             z=np.zeros((nr, _MAX_ROWS)), m=np.zeros(nr, np.int64), q=np.zeros((nr, n, n)))
-    _kernel(imu.t_s, imu.gyro_rads, imu.accel_ms2, al.k0, init, p0, qc, ix, sw, par,
-            _gates(opts.gate_probability), ep["ep_t"], ep["ep_v"], ep["ep_sv"], ep["ep_vok"],
-            ep["ep_pos"], ep["ep_psig"], ep["ep_pok"], ep["ep_pr"], ep["fx_z"], ep["fx_sig"],
-            ep["fx_ok"], np.ascontiguousarray(inputs.antenna_m, dtype=float),
-            o["lat"], o["lon"], o["h"], o["v"], o["q"], o["wib"], o["wnb"],
-            e["k"], e["x"], e["p"], e["dt"], e["qx"], e["phi"], e["nom"], e["nu"], e["sd"],
-            e["nis"], e["dof"], e["flag"], e["acc"], e["att"], e["rate"],
-            r["h"], r["r"], r["z"], r["m"], r["q"])
+    ro = KernelRecord(np.zeros((nr, _MAX_ROWS, n)), np.zeros((nr, _MAX_ROWS)),
+                      np.zeros((nr, _MAX_ROWS)), np.zeros(nr, np.int64), np.zeros((nr, n, n)))
+    imu_rec = KernelImu(imu.t_s, imu.gyro_rads, imu.accel_ms2)
+    _kernel(imu_rec, al.k0, init, p0, qc, ix, par, _gates(opts.gate_probability), ep, o, eo, ro)
+    o, e, r = o._asdict(), eo._asdict(), ro._asdict()
     k0 = al.k0
     # the first sample carries no interval: give it the rates of the first interval
     for key in ("wib", "wnb"):
@@ -1394,7 +1501,7 @@ def run_filter1(inputs: FilterInputs, config: AircraftConfig,
             e[key] = e[key][used]
         if opts.record:
             r = {key: val[used] for key, val in r.items()}
-    ep_t = ep["ep_t"][used]
+    ep_t = ep.t_s[used]
     model = sample_sensor_model(e["nom"], e["k"], k0, nt, lag0)
     table = nav_table(imu.t_s[k0:], o["lat"][k0:], o["lon"][k0:], o["h"][k0:], o["v"][k0:],
                       o["q"][k0:], o["wnb"][k0:], model)
