@@ -18,6 +18,11 @@ iteration) with its exact (Clopper-Pearson) 95 % interval, the rate of being nam
 the estimate's error (mean and RMS over the seeds that estimated it), and the mean true wind
 and temperature errors before -> after; then the false-alarm rate with its interval.
 
+Simulated flights are model-mismatch variants (``processing.simulation.mismatch``: noise
+processes, turbulence, mesoscale vertical motion and declaration errors drawn per seed; the
+estimate's truth is the simulated effect, so a declaration error of the same quantity shows
+in the estimate error); ``--nominal`` flies the simulator's nominal processes.
+
 ``--independent FOLDER`` runs the loop on flights another generator wrote (a folder with
 ``drive/``, ``aircraft.toml``, ``truth.parquet``): as declared (nothing should be added),
 and with one declared value made wrong and its effect left out of ``[model]`` (the loop
@@ -113,6 +118,8 @@ def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
 
 #: effect switches forced in every configuration (--model)
 MODEL_OVERRIDE: dict = {}
+#: simulate model-mismatch variants (processing.simulation.mismatch; --nominal: off)
+MISMATCH = {"mismatch": True}
 
 
 def override_model(toml_path: Path) -> None:
@@ -128,7 +135,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="flightmet-loop-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        s = simulate(scenario, seed, tmp, {effect: value}, [effect])
+        s = simulate(scenario, seed, tmp, {effect: value}, [effect], **MISMATCH)
         override_model(tmp / "aircraft.toml")
         fid = s["flights"][0]["flight_id"]
         doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
@@ -168,7 +175,7 @@ def run_pair(pair, seed: int) -> dict:
     (e1, v1), (e2, v2), scenario = pair
     with tempfile.TemporaryDirectory(prefix="flightmet-pair-") as tmp:
         tmp = Path(tmp)
-        s = simulate(scenario, seed, tmp, {e1: v1, e2: v2}, [e1, e2])
+        s = simulate(scenario, seed, tmp, {e1: v1, e2: v2}, [e1, e2], **MISMATCH)
         override_model(tmp / "aircraft.toml")
         fid = s["flights"][0]["flight_id"]
         doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
@@ -247,7 +254,8 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
             simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
-                                               "probe_lever_arm", "adp_time_offset"])
+                                               "probe_lever_arm", "adp_time_offset"],
+                     **MISMATCH)
             override_model(tmp / "aircraft.toml")
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
@@ -397,6 +405,8 @@ def main() -> None:
     ap.add_argument("--clean", type=int, default=50, help="clean flights for the false alarms")
     ap.add_argument("--independent", type=Path, nargs="*", default=[],
                     help="folders of independent flights (drive/, aircraft.toml, truth.parquet)")
+    ap.add_argument("--nominal", action="store_true",
+                    help="the simulator's nominal processes instead of mismatch variants")
     ap.add_argument("--model", action="append", default=[],
                     help="NAME=true|false forced in every configuration")
     ap.add_argument("--json", help="also write the rows here")
@@ -404,6 +414,8 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=1,
                     help="seeds per pair of undeclared effects (0: none)")
     args = ap.parse_args()
+    MISMATCH["mismatch"] = not args.nominal
+    print(f"simulated flights: {'nominal processes' if args.nominal else 'mismatch variants'}")
     for m in args.model:
         name, _, value = m.partition("=")
         MODEL_OVERRIDE[name] = value.strip().lower() == "true"
