@@ -79,7 +79,7 @@ STAGES: tuple[Stage, ...] = (
           ("products.wind", "report.wind"),
           ("probe", "probe_m", "temperature.recovery", "tas_min_ms", "model.wing_flex",
            "model.probe_alpha_offset", "model.probe_beta_offset", "model.probe_lever_arm",
-           "model.adp_time_offset"), rerun_by_loop=True),
+           "model.adp_time_offset", "wing.dihedral_deg"), rerun_by_loop=True),
     Stage("turbulence", "processing.turbulence:turbulence_stage", "wind", None, ("wind",),
           ("documents.turbulence", "report.turbulence"), ()),
     Stage("radiosonde", "processing.radiosonde:radiosonde_stage", "temperature", None,

@@ -381,3 +381,27 @@ def test_a_wind_that_follows_the_pitch_rate_is_unexplained_structure_named_by_mo
     clean = ResidualStream("wind", t, rng.normal(size=vals.shape), np.ones_like(vals),
                            ["u", "v", "w"], ctx, 1.0, {"std": [1.0, 1.0, 1.0]})
     assert unexplained(ChainRun({"wind": clean})) == []
+
+
+class DegradingToyChain(ToyChain):
+    """The toy whose stage degrades as soon as the lag is in the model."""
+
+    def run(self, config, changed=None):
+        out = super().run(config, changed)
+        if "lag" in config.model:
+            out.degraded = {"velocity": "toy stage degraded (lag state diverged)"}
+        return out
+
+
+def test_an_effect_whose_stage_degrades_when_added_is_not_added(tmp_path):
+    """The 70 ms lag is significant, but with it in the model the stage reports itself
+    degraded: it is not added, and the report's first lines say why."""
+    chain = DegradingToyChain(toy_data(1, 0.07, 0.0))
+    doc = diagnose_flight(SimpleNamespace(flight_id="toy"), ToyConfig(), None, tmp_path,
+                          candidates=toy_catalogue()[:1], chain=chain)
+    assert doc["tested"][0][0]["p_value"] < 1e-6
+    assert doc["iterations"] == []
+    assert [(d["stream"], d["effect"]) for d in doc["degraded"]] == [("velocity", "lag")]
+    assert _summary_lines(tmp_path)[-1] == (
+        "degraded stages: velocity with lag in the model: toy stage degraded (lag state "
+        "diverged), so it was not added")

@@ -340,7 +340,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     start = config
     history: list = []  # (candidate, estimate) in the order added
     added_results: list = []
-    iterations, tested_log, rejected = [], [], []
+    iterations, tested_log, rejected, refused = [], [], [], []
     for it in range(max_iterations):
         pending = [c for c in catalogue if not c.in_model(config)]
         if not pending:
@@ -373,6 +373,14 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         added = None
         for k, (cand, res, sens) in enumerate(significant):
             new_config, new_run, res = refine(pchain, config, cand, res)
+            broke = {s: why for s, why in new_run.degraded.items() if s not in pbase.degraded}
+            if broke:
+                # With the effect in the model a stage reports itself degraded: what the
+                # stage would give is not there, so the effect is not added.
+                refused.append({"effect": cand.name, "parameters": dict(res.parameters),
+                                "p_value": res.p_value, "degraded": broke})
+                pchain.run(config, changed=cand.name)
+                continue
             at_bound = any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
                            for p, b in cand.bounds.items())
             if not at_bound:
@@ -458,7 +466,11 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "iterations": iterations,
         "tested": tested_log,
         "unexplained": left,
-        "degraded": degraded_list(run),
+        "degraded": degraded_list(run) + [
+            {"stream": k, "reason": v, "effect": r["effect"],
+             "note": f"significant for {r['effect']} (p = {r['p_value']:.2g}), but with it in "
+                     f"the model this stage is degraded: not added"}
+            for r in refused for k, v in r["degraded"].items()],
         "initial": initial,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at

@@ -178,8 +178,11 @@ def summary_html(doc: dict) -> str:
     bad = "; ".join(f"<b>{html.escape(k)}</b> {html.escape(v['status'])} "
                     f"({html.escape('; '.join(v.get('reasons', [])))})"
                     for k, v in stages.items())
-    bad = (f"{bad}: their residuals were not tested for effects" if bad else
-           "none (every stage ok)")
+    bad = f"{bad}: their residuals were not tested for effects" if bad else ""
+    refused = "; ".join(f"<b>{html.escape(d['stream'])}</b> with {html.escape(d['effect'])} "
+                        f"in the model: {html.escape(d['reason'])}, so it was not added"
+                        for d in doc.get("degraded", []) if d.get("effect"))
+    bad = "; ".join(x for x in (bad, refused) if x) or "none (every stage ok)"
     return (f"<ul id='summary'><li>found: {found}</li>"
             f"<li>changed in the products (final minus starting model): {changed}</li>{truth}"
             f"<li>unexplained: {left}</li><li>degraded stages: {bad}</li></ul>")
