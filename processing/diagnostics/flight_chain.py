@@ -34,6 +34,7 @@ CACHE_PER_STAGE = 5
 #: longest stretch of flight the probes rerun (s): a longer flight is probed on the window
 #: of this length that holds the most kinds of manoeuvre (see FlightChain.for_probes)
 PROBE_WINDOW_S = 2400.0
+_WARNED: set = set()
 
 
 @dataclass
@@ -127,8 +128,10 @@ class FlightChain:
         self.stage_runs[st.name] += 1
         self.stage_seconds[st.name] += time.perf_counter() - t0
         extra = undeclared_reads(st, reads.paths)
-        if extra:
-            log.warning("stage read configuration it does not declare",
+        if extra and (st.name, frozenset(extra)) not in _WARNED:
+            _WARNED.add((st.name, frozenset(extra)))  # once per process: it is a code fact
+            log.warning(f"stage {st.name} read configuration it does not declare: "
+                        f"{', '.join(sorted(extra))}",
                         extra={"stage": st.name, "fields": sorted(extra)})
         entry = _Entry(
             next(self._ids), {p: read_value(cfg, p) for p in sorted(reads.paths)}, upstream,
