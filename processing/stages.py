@@ -68,7 +68,7 @@ STAGES: tuple[Stage, ...] = (
           ("navigation",),
           ("products.flex", "residuals.flex_innovations", "report.flex"),
           ("probe_m", "probe.accel_roll_deg", "model.wing_flex", "model.adp_time_offset",
-           "model.probe_lever_arm", "wing"), rerun_by_loop=True),
+           "model.probe_lever_arm", "wing", "tas_min_ms"), rerun_by_loop=True),
     Stage("temperature", "processing.temperature:temperature_stage", None, "adp",
           ("navigation",),
           ("products.temperature", "residuals.temperature_calibration", "report.temperature"),

@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 CACHE_PER_STAGE = 5
 #: longest stretch of flight the probes rerun (s): a longer flight is probed on the window
 #: of this length that holds the most kinds of manoeuvre (see FlightChain.for_probes)
-PROBE_WINDOW_S = 2400.0
+PROBE_WINDOW_S = 1500.0
 _WARNED: set = set()
 
 

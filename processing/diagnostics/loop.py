@@ -373,10 +373,11 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         added = None
         for k, (cand, res, sens) in enumerate(significant):
             new_config, new_run, res = refine(pchain, config, cand, res)
-            broke = {s: why for s, why in new_run.degraded.items() if s not in pbase.degraded}
+            broke = {s: why for s, why in new_run.degraded.items()
+                     if s not in pbase.degraded and s in cand.streams}
             if broke:
-                # With the effect in the model a stage reports itself degraded: what the
-                # stage would give is not there, so the effect is not added.
+                # With the effect in the model the stage that makes its own evidence reports
+                # itself degraded: what the effect would give is not there, so not added.
                 refused.append({"effect": cand.name, "parameters": dict(res.parameters),
                                 "p_value": res.p_value, "degraded": broke})
                 pchain.run(config, changed=cand.name)

@@ -286,8 +286,13 @@ def degraded_streams(state, streams: dict[str, ResidualStream]) -> dict[str, str
     for name, st in streams.items():
         stage = st.meta.get("stage", STREAM_STAGE.get(name))
         h = health.get(stage)
-        if h and h.get("status") in ("degraded", "failed"):
-            out[name] = f"{stage} stage {h['status']} ({'; '.join(h.get('reasons', []))})"
+        if not h or h.get("status") not in ("degraded", "failed"):
+            continue
+        # A wind that fell back to the rigid wing is a sound product (the flexure stage's
+        # trouble is reported with that stage): only the wind's own failures count here.
+        own = [r for r in h.get("reasons", []) if "rigid-wing wind" not in r]
+        if h["status"] == "failed" or own:
+            out[name] = f"{stage} stage {h['status']} ({'; '.join(own or h['reasons'])})"
     return out
 
 
