@@ -223,12 +223,14 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
     return config, run, res
 
 
-def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2) -> list[dict]:
+def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
+                min_bias: float = 0.05) -> list[dict]:
     """Streams whose residuals still fail, named by stream, component, band and manoeuvre.
 
     A stream with a predicted covariance (filter innovations) fails when its NIS is well
     above what the filter predicts; any stream fails when its mean is significantly off zero
-    (standard error from the effective sample size), or when it follows the aircraft's own
+    (standard error from the effective sample size) by at least ``min_bias`` of its std
+    (a 4-hour record makes a hundredth of a std significant), or when it follows the aircraft's own
     motion (a correlation of at least ``min_r`` with a body rate or an acceleration). Colour
     alone is not a failure here: residuals of smoothed processes and of the air's own
     turbulence are coloured by nature; it is named where a failure is reported. Streams of a
@@ -244,7 +246,8 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2) -> lis
         bad_nis = predicted and nis and nis["p_value"] < p_floor and \
             nis["mean_nis"] > 2.0 * nis["expected"]
         biased = [c for c, v in t["components"].items()
-                  if v["mean"] and v["mean"]["p_value"] < p_floor]
+                  if v["mean"] and v["mean"]["p_value"] < p_floor
+                  and abs(v["mean"]["mean"]) >= min_bias]
         motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r]
         if not (bad_nis or biased or motion):
             continue
