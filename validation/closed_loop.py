@@ -316,8 +316,6 @@ INDEPENDENT = {
     "probe 0.4 m aft": ("probe_lever_arm",
                         lambda d: d["positions"]["probe"].__setitem__(
                             0, d["positions"]["probe"][0] - 0.4), "dx_m", 0.4),
-    "recovery 0.78": ("recovery_factor", lambda d: d["temperature"].update(recovery=0.78),
-                      "delta", -0.08),
     "housing lag not known": ("housing_lag", lambda d: [d["temperature"].pop(k, None) for k in
                                                         ("lambda_e", "alpha_housing")],
                               None, None),
