@@ -152,6 +152,8 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     if not its:
         after = by_hand
     return {"effect": effect, "value": value, "seed": seed,
+            # what the loop left: the starting model's errors when it added nothing
+            "after_loop": after if its else before,
             "found": [it["effect"] for it in its],
             "first_ok": bool(first and first["effect"] == effect),
             "estimate": est, "truth": truth if key else None,
@@ -278,7 +280,7 @@ def rate_ci(k: int, n: int) -> str:
 def print_summary(rows: list[dict]) -> None:
     """One line per effect and magnitude (see the module docstring)."""
     print("\n| effect | magnitude | detected (95 % interval) | found first | estimate error "
-          "mean | RMS | wind h before -> after | wind w | temperature |")
+          "mean | RMS | wind h before -> after the loop | wind w | temperature |")
     print("|---|---|---|---|---|---|---|---|---|")
     groups: dict = {}
     for r in rows:
@@ -295,10 +297,13 @@ def print_summary(rows: list[dict]) -> None:
         rms_err = f"{np.sqrt(np.mean(np.square(err))):.3f}" if err else "-"
 
         def mean_of(side, m, rs=rs):
-            v = [r[side].get(m) for r in rs if r[side].get(m) is not None]
+            v = [r.get(side, r["before"] if not r["found"] else r["after"]).get(m)
+                 for r in rs]
+            v = [x for x in v if x is not None]
             return _fmt(float(np.mean(v))) if v else "-"
 
-        te = " | ".join(f"{mean_of('before', m)} -> {mean_of('after', m)}" for m in ERRORS[:3])
+        te = " | ".join(f"{mean_of('before', m)} -> {mean_of('after_loop', m)}"
+                        for m in ERRORS[:3])
         print(f"| {effect} | {value:g} | {rate_ci(det, n)} | {rate_ci(first, n)} | {mean_err} "
               f"| {rms_err} | {te} |", flush=True)
 
