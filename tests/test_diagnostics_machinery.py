@@ -405,3 +405,20 @@ def test_an_effect_whose_stage_degrades_when_added_is_not_added(tmp_path):
     assert _summary_lines(tmp_path)[-1] == (
         "degraded stages: velocity with lag in the model: toy stage degraded (lag state "
         "diverged), so it was not added")
+
+
+def test_motion_a_stream_carries_by_construction_is_not_unexplained():
+    """A stream whose meta names a motion as expected (the rigid-wing probe residual follows
+    the load factor where the wing's bending is modelled) is not listed for it."""
+    from processing.diagnostics.loop import unexplained
+
+    rng = np.random.default_rng(4)
+    t = np.arange(3600.0)
+    a = np.where((t // 300) % 2 == 0, 2.0 * np.sin(2 * np.pi * 0.1 * t), 0.0)
+    vals = np.column_stack([rng.normal(size=t.size), 0.5 * a + rng.normal(size=t.size)])
+    ctx = pd.DataFrame({"manoeuvre": "level", "accel_down_ms2": a})
+    st = ResidualStream("probe_rigid", t, vals, np.ones_like(vals), ["x", "y"], ctx, 1.0,
+                        {"std": [1.0, 1.0]})
+    assert [u["stream"] for u in unexplained(ChainRun({"probe_rigid": st}))] == ["probe_rigid"]
+    st.meta["expected_motion"] = ["accel_down_ms2"]
+    assert unexplained(ChainRun({"probe_rigid": st})) == []

@@ -248,7 +248,9 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
         biased = [c for c, v in t["components"].items()
                   if v["mean"] and v["mean"]["p_value"] < p_floor
                   and abs(v["mean"]["mean"]) >= min_bias]
-        motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r]
+        expected = set(st.meta.get("expected_motion", []))
+        motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r
+                  and m["column"] not in expected]
         if not (bad_nis or biased or motion):
             continue
         out.append(_failure(name, t, bad_nis, biased, motion, p_floor))

@@ -321,6 +321,10 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
     pr = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_rigid"), "probe_rigid",
                                   "xy", PROBE_RIGID_BAND_HZ)
     if pr is not None:
+        if state.config.models("wing_flex"):
+            # A rigid-wing residual carries the wing's bending under the load factor (the tip
+            # rolls with it) by construction: modelled physics, not unexplained structure.
+            pr.meta["expected_motion"] = ["accel_down_ms2"]
         out["probe_rigid"] = pr
     if "wind" in state.products:
         ws = wind_stream(state.products["wind"], nav, fixed_std.get("wind"))
