@@ -25,6 +25,7 @@ import pandas as pd
 from processing import stage_health
 from processing.config import AircraftConfig, load_aircraft, reference_aircraft
 from processing.ingest.flights import Flight, IngestResult, ingest
+from processing.navigation.clock_offset import restamp
 from processing.provenance import (
     PROCESSING_VERSION,
     dump_hash,
@@ -50,6 +51,8 @@ class FlightState:
     residuals: dict[str, pd.DataFrame] = field(default_factory=dict)
     documents: dict[str, dict] = field(default_factory=dict)
     report: dict = field(default_factory=dict)
+    #: the running stage reports how far it is (0..1) through this, when set by run_flight
+    stage_progress: Callable[[float], None] | None = None
 
 
 def default_stages() -> list[tuple[str, Callable[[FlightState, str], None]]]:
@@ -110,6 +113,8 @@ def run_flight(state: FlightState, progress: Progress | None = None) -> None:
     for k, (name, func) in enumerate(stages):
         if progress:
             progress(k / max(len(stages), 1), name)
+            state.stage_progress = (lambda f, k=k, name=name:
+                                    progress((k + min(max(f, 0.0), 1.0)) / len(stages), name))
         t0 = time.perf_counter()
         func(state, name)
         timings[name] = round(time.perf_counter() - t0, 3)
@@ -130,7 +135,9 @@ def write_flight(state: FlightState, out_dir: Path, meta: dict) -> FlightOutput:
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
     written = []
-    for name, table in state.products.items():
+    products = {k: v.copy() for k, v in state.products.items()}
+    restamp(products, state.report.get("navigation", {}).get("clock", {}))
+    for name, table in products.items():
         write_product(with_time_columns(table), staging / f"{name}.parquet",
                       {**meta, "product": name})
         written.append(name)

@@ -31,6 +31,9 @@ class StageHealth:
     status: str = "ok"
     reasons: list[str] = field(default_factory=list)
     checks: dict = field(default_factory=dict)
+    #: what a user should know that does not make the result worse (a declaration that
+    #: the data contradict and the stage overrode, say)
+    warnings: list[str] = field(default_factory=list)
 
     def degrade(self, reason: str) -> None:
         """Mark the stage degraded (unless already failed) and keep the reason."""
@@ -43,8 +46,13 @@ class StageHealth:
         self.status = "failed"
         self.reasons.append(reason)
 
+    def warn(self, message: str) -> None:
+        """Keep a warning; the status stays."""
+        self.warnings.append(message)
+
     def as_dict(self) -> dict:
-        return {"status": self.status, "reasons": list(self.reasons), "checks": self.checks}
+        return {"status": self.status, "reasons": list(self.reasons), "checks": self.checks,
+                "warnings": list(self.warnings)}
 
 
 def record(report: dict, stage: str, health: StageHealth) -> None:
@@ -66,20 +74,25 @@ def worst(stages: dict) -> str:
 
 
 def warnings(stages: dict) -> list[str]:
-    """One line per stage that is not ok: ``stage: status (reason; reason)``."""
+    """One line per stage that is not ok, ``stage: status (reason; reason)``, and one per
+    warning of any stage, ``stage: warning``."""
     out = []
     for name, s in stages.items():
         if s["status"] in ("degraded", "failed"):
             out.append(f"{name}: {s['status']} ({'; '.join(s['reasons']) or 'no reason'})")
+        out.extend(f"{name}: {w}" for w in s.get("warnings", []))
     return out
 
 
-def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3) -> dict:
-    """Windowed mean NIS against its chi-square band.
+def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3,
+                 over: float = 5.0) -> dict:
+    """Windowed mean NIS against its chi-square band and against ``over`` times ``dof``.
 
     ``nis``: normalised innovation squared per update (NaN where there was none); each window
-    of ``window`` updates has mean NIS ~ chi2(dof * n) / n for a consistent filter. Returns the
-    band, the fraction of windows above it, and the worst window's mean.
+    of ``window`` updates has mean NIS ~ chi2(dof * n) / n for a consistent filter with white
+    innovations. Real innovations are coloured (turbulence, rate noise), so the band is
+    narrower than what a healthy filter shows; ``fraction_over`` (windows whose mean NIS
+    exceeds ``over * dof``) is what tells a diverged filter from a slightly optimistic one.
     """
     nis = np.asarray(nis, dtype=float)
     nis = nis[np.isfinite(nis)]
@@ -93,4 +106,5 @@ def windowed_nis(nis: np.ndarray, dof: int, window: int, p_band: float = 1e-3) -
             "band": [float(lo), float(hi)],
             "fraction_above": float(np.mean(means > hi)),
             "fraction_below": float(np.mean(means < lo)),
+            "over": over * dof, "fraction_over": float(np.mean(means > over * dof)),
             "worst_mean": float(means.max()), "median_mean": float(np.median(means))}

@@ -62,7 +62,8 @@ STAGES: tuple[Stage, ...] = (
     Stage("navigation", "processing.navigation.stage:navigation_stage", None, "imu", (),
           ("products.navigation", "products.attitude_fix", "residuals.filter1_innovations",
            "residuals.filter2_innovations", "report.navigation"),
-          ("gps1_m", "gps2_m", "imu", "phase_sign", "source") + _NAV_MODEL,
+          ("gps1_m", "gps2_m", "imu", "phase_sign", "align_to_carrier_phase", "source")
+          + _NAV_MODEL,
           rerun_by_loop=True),
     Stage("flexure", "processing.flexure:flex_stage", "navigation", "adp_accel",
           ("navigation",),

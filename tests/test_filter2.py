@@ -101,9 +101,14 @@ def _rms(x):
 
 @pytest.fixture(scope="module")
 def short():
-    """The short scenario with realistic sensors; slips off so each test injects its own."""
+    """The short scenario with realistic sensors; slips off so each test injects its own.
+
+    Rigid wing: filter 2's baseline is the declared one, and a bending wing moves both tips
+    inboard by d sin(dihedral) (7 cm shorter with the parked droop), which its model leaves
+    out; the chain's tests run with the bending on."""
     truth = make_truth("short", 3)
-    streams = simulate_sensors(truth, SensorConfig.from_effects({"cycle_slips": 0.0}, 3))
+    streams = simulate_sensors(truth, SensorConfig.from_effects({"cycle_slips": 0.0,
+                                                                 "wing_flex": 0.0}, 3))
     p1, p2 = _phase_tables(streams)
     return truth, streams, p1, p2, _prior(truth, 3)
 
@@ -347,13 +352,46 @@ def test_too_few_satellites_reports_invalid(short):
     assert _rms(roll[ok]) < 0.03
 
 
+# ------------------------------------------------------------------ rate measurements
+def _with_corrections(prior, seed=0, step_deg=(0.03, 0.0, 0.08), keep=0.97):
+    """The prior's attitude with filter-1-like corrections at the 5 Hz epochs: AR(1) jumps
+    (0.03 deg roll, 0.08 deg heading per update, ~0.3 deg standing heading error) that its
+    body rates, the gyros, do not contain."""
+    out = prior.copy()
+    t = out["gps_time_s"].to_numpy()
+    k = np.floor((t - t[0]) / 0.2).astype(int)
+    rng = np.random.default_rng(seed)
+    for c, s in zip(("roll_rad", "pitch_rad", "heading_rad"), step_deg, strict=True):
+        e = np.zeros(k.max() + 1)
+        w = rng.standard_normal(e.size) * s * DEG
+        for i in range(1, e.size):
+            e[i] = keep * e[i - 1] + w[i]
+        out[c] = out[c] + e[k]
+        std = c.replace("_rad", "_std_rad")
+        out[std] = np.hypot(out[std], s * DEG / np.sqrt(1.0 - keep**2))
+    return out
+
+
+def test_gyro_rates_ignore_the_priors_corrections(short):
+    """Filter 1's updates move its attitude without a rotation: the attitude change between
+    epochs is no rate measurement (it drags filter 2 off its integers); the gyros are."""
+    truth, _, p1, p2, prior = short
+    res = f2.run_filter2(p1, p2, _with_corrections(prior), R_B, CFG)
+    roll, _, heading_gp, _ = _errors_deg(res.attitude_fix, truth)
+    v = res.attitude_fix["valid"].to_numpy()
+    assert v.mean() > 0.95 and res.health.status == "ok"
+    # As with a smooth prior (test_fix_accuracy_level_and_turn): a wrong integer would be
+    # >= 0.3 deg.  Heading given the true pitch: the prior's pitch error is not the DDs'.
+    assert _rms(roll[v]) < 0.03 and _rms(heading_gp[v]) < 0.03
+
+
 # ------------------------------------------------------------------ phase sign
 @pytest.fixture(scope="module")
 def both_signs(short):
     """The short flight's phase written with either sign (same draws), slips at their default
     rate, and a prior with 0.15/0.3 deg smooth errors."""
     truth = short[0]
-    cfg = SensorConfig.from_effects({}, 4)
+    cfg = SensorConfig.from_effects({"wing_flex": 0.0}, 4)  # rigid wing, as ``short``
     tables = {sign: _phase_tables(simulate_sensors(truth, dataclasses.replace(
         cfg, phase_sign=sign))) for sign in (cp.PHASE_SIGN_RINEX, cp.PHASE_SIGN_DOPPLER)}
     return truth, tables, _prior(truth, 4)
@@ -402,7 +440,8 @@ def test_declared_sign_contradicted_by_the_data_warns(both_signs):
     rep = res.report["phase_sign"]
     assert rep["declared"] == -1 and rep["used"] == 1
     assert "contradicted by the data" in rep["warning"]
-    assert res.health.status == "degraded" and rep["warning"] in res.health.reasons
+    # A warning that reaches the job, not a degradation: the data's sign gives sound fixes.
+    assert res.health.status == "ok" and rep["warning"] in res.health.warnings
     assert res.report["valid_fraction"] > 0.8  # the data's sign was used
 
 

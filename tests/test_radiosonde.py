@@ -29,6 +29,7 @@ from processing.radiosonde import (
 )
 from processing.soundings import Sounding, read_sounding
 from processing.temperature import LagParameters, forward_response, temperature_stage
+from processing.timescale import gps_to_datetime
 from tests.shared_data import data_file
 
 BOI_LIST = "wyoming/boi_2010120912_TEXTLIST.html"
@@ -112,6 +113,19 @@ def _descent_from_sounding(source: Sounding, launch_gps_s: float, lat: float, lo
     return adp, gps, air_k - 273.15
 
 
+def boise_descent():
+    """The Boise TEXT:LIST sounding, a descent through the TEXT:CSV copy's atmosphere 11 km
+    from it (ADP and GPS streams), and the configuration with the paper's housing lag."""
+    reference = read_sounding(_data(BOI_LIST))[0]
+    source = read_sounding(_data(BOI_CSV))[0]
+    launch = gps_seconds(reference.launch_time)
+    adp, gps, _ = _descent_from_sounding(source, launch - 900.0, reference.lat_deg + 0.1,
+                                         reference.lon_deg)
+    cfg = reference_aircraft()
+    cfg.temperature.lambda_e, cfg.temperature.alpha_housing = 0.0155, 0.369
+    return reference, adp, gps, cfg
+
+
 def test_real_sounding_descent_bias_before_and_after():
     """The TEXT:LIST Boise sounding as the reference, an aircraft descent built from the
     TEXT:CSV copy of the same ascent with the lag applied.
@@ -124,13 +138,7 @@ def test_real_sounding_descent_bias_before_and_after():
     sounding copies differ by rounding and level selection, 0.05 K, and the band limit at
     the sounding's kinks).
     """
-    reference = read_sounding(_data(BOI_LIST))[0]
-    source = read_sounding(_data(BOI_CSV))[0]
-    launch = gps_seconds(reference.launch_time)
-    adp, gps, air_c = _descent_from_sounding(source, launch - 900.0, reference.lat_deg + 0.1,
-                                             reference.lon_deg)
-    cfg = reference_aircraft()
-    cfg.temperature.lambda_e, cfg.temperature.alpha_housing = 0.0155, 0.369
+    reference, adp, gps, cfg = boise_descent()
     state = FlightState(Flight("boi", [], {"adp": adp, "gps1": gps}), cfg, [reference])
     temperature_stage(state)
     radiosonde_stage(state)
@@ -181,11 +189,29 @@ def test_no_match_far_away_or_late_and_sounding_without_time():
     radiosonde_stage(state)
     assert "radiosonde" not in state.documents
     notes = " ".join(state.report["radiosonde"]["notes"])
-    assert "no sounding within 100 km and 3 h" in notes and "no launch time" in notes
+    assert "no sounding matched" in notes and "no launch time" in notes
+    # each unmatched sounding says why, with the figure: the descent's middle is 5 h after
+    # the launch plus half its duration, so "too long before" by 5.0-5.3 h
+    why = {u["sounding"]: u["reason"] for u in state.report["radiosonde"]["unmatched"]}
+    assert why[1] == "no launch time"
+    hours = float(why[0].split("launched ")[1].split(" h")[0])
+    assert why[0].startswith("too long before") and 5.0 < hours < 5.3
+    assert "(limit 3 h)" in why[0]
     far = reference.replace(lat_deg=reference.lat_deg + 2.0)  # 222 km north
     doc = compare_flight(state.products["temperature"], [far], max_time_h=6.0,
                          navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
     assert doc["profiles"] == []
+    [far_why] = {u["reason"] for u in doc["unmatched"]}
+    # 2 deg of latitude on the 6371 km sphere is 222.4 km; the profile's mean position
+    # lies within a few km of the launch site (the same 3 km the match below allows)
+    km = float(far_why.split("too far: ")[1].split(" km")[0])
+    assert km == pytest.approx(222.0, abs=3.0) and far_why.endswith("(limit 100 km)")
+    nowhere = reference.replace(lat_deg=None, lon_deg=None)
+    doc = compare_flight(state.products["temperature"], [nowhere], max_time_h=6.0,
+                         navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
+    assert doc["profiles"] and doc["unmatched"] == []
+    assert doc["profiles"][0]["match_note"] == (
+        "no position (the sounding has none): matched on time alone")
     doc = compare_flight(state.products["temperature"], [far], max_time_h=6.0,
                          max_distance_km=300.0,
                          navigation=gps[["gps_time_s", "lat_deg", "lon_deg"]])
@@ -232,8 +258,7 @@ def test_simulated_sonde_descent_end_to_end():
                         "lat_deg": np.degrees(tab["lat_rad"]),
                         "lon_deg": np.degrees(tab["lon_rad"])})
     lat0, lon0, _ = truth.meta["origin"]
-    launch = pd.Timestamp(float(tab["gps_time_s"].iloc[0]) + 315964800.0 - 18.0 + 1800.0,
-                          unit="s", tz="UTC")
+    launch = pd.Timestamp(gps_to_datetime(float(tab["gps_time_s"].iloc[0]) + 1800.0))
     profile = truth.atmosphere.sounding_profile()
     sonde = Sounding(station_id="45004", lat_deg=lat0 + 0.03, lon_deg=lon0 + 0.25,
                      launch_time=launch, levels=profile[["pressure_hpa", "height_m",
@@ -260,3 +285,20 @@ def test_simulated_sonde_descent_end_to_end():
     climb = doc["profiles"][0]
     assert climb["before"]["mean_bias_c"] > 0.2  # climbing into colder air: warm bias
     assert abs(climb["after"]["mean_bias_c"]) < 0.05
+
+
+def test_match_sounding_reasons():
+    """Each way a sounding can miss, with its figure (BOI 2010-12-09 12Z, 43.57 N)."""
+    from processing.radiosonde import match_sounding
+
+    s = read_sounding(_data(BOI_LIST))[0]
+    t = gps_seconds(s.launch_time)
+    ok = match_sounding(s, t + 1800.0, s.lat_deg, s.lon_deg, 100.0, 3.0)
+    assert ok.matched and ok.hours_apart == 0.5 and ok.distance_km == 0.0
+    late = match_sounding(s, t - 4 * 3600.0, s.lat_deg, s.lon_deg, 100.0, 3.0)
+    assert late.reason == "too long after: launched 4.00 h after (limit 3 h)"
+    nowhere = s.replace(lat_deg=None)
+    assert match_sounding(nowhere, t, 43.0, -116.0, 100.0, 3.0, require_position=True
+                          ).reason == "no position: the sounding has none"
+    assert match_sounding(s, t, None, None, 100.0, 3.0).note.startswith(
+        "no position (the aircraft has none)")

@@ -8,7 +8,9 @@ Order (design brief, "The chain"):
    or when ``state.products['attitude_fix']`` is already there, which is then used as is);
    its verdict (phase sign, fix count, NIS) goes to ``report['stages']['filter2']``;
 3. filter 1 again with the valid fixes as roll and heading measurements (pass 2:
-   "fine-tune filter 1 in steady flight");
+   "fine-tune filter 1 in steady flight"), and with the wing's bending at the antennas
+   removed from the GPS velocities (:mod:`processing.navigation.antenna_flex`, from the
+   flexure filter run on pass 1; ``Filter1Options.antenna_flex_correction``);
 4. the RTS smoother over the last pass.
 
 Writes ``state.products['navigation']`` (40 Hz, spec/interface.md columns plus ``p_rads
@@ -21,12 +23,15 @@ not above the geoid), ``state.residuals['filter1_innovations']`` (forward-pass i
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 
 import numpy as np
 
 from processing import stage_health
+from processing.navigation.antenna_flex import remove_antenna_flex
+from processing.navigation.clock_offset import on_imu_axis, phase_time_offset
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
 from processing.navigation.imu_calibration import apply_known_imu_errors
 from processing.navigation.inputs import build_inputs
@@ -56,8 +61,47 @@ def _filter2(state, pass1: Filter1Result):
         return None, "no carrier-phase streams for both boards; filter 2 skipped"
     cfg = state.config
     baseline = np.asarray(cfg.gps2_m, float) - np.asarray(cfg.gps1_m, float)
-    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg)
+    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg, rates=pass1.table)
     return res, None
+
+
+def _antenna_flex(state, inputs, pass1, opts: Filter1Options):
+    """Pass 2's GPS velocities with the antennas' bending velocity removed (when on)."""
+    if not opts.antenna_flex_correction:
+        return inputs, {"applied": False, "reason": "switched off"}
+    return remove_antenna_flex(state, inputs, pass1)
+
+
+def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
+    """Pass 2's vertical flex allowance: what the removal leaves, not the whole bending.
+
+    The flexure filter's tip velocity is good to about a tenth of its RMS, so a fifth of the
+    vertical velocity removed (at least the 2 cm/s floor) stands for what remains.
+    """
+    if not rep.get("applied"):
+        return opts
+    left = max(0.2 * max(rep["vertical_velocity_removed_rms_ms"]), opts.vel_sigma_floor_ms)
+    rep["pass2_flex_vertical_sigma_ms"] = left
+    return dataclasses.replace(opts, flex_vertical_sigma_ms=min(left,
+                                                                opts.flex_vertical_sigma_ms))
+
+
+def _clock_offset(cfg, fixes, pass1) -> tuple[dict, object]:
+    """The IMU axis less GPS time from the attitude fixes against pass 1 smoothed, and the
+    fixes as pass 2 should see them: their values at the IMU axis's epoch instants
+    (``[clock] align_to_carrier_phase``; :mod:`processing.navigation.clock_offset`)."""
+    if not cfg.align_to_carrier_phase:
+        return {"applied": False, "reason": "switched off ([clock] align_to_carrier_phase)"}, \
+            fixes
+    table = smooth(pass1).table
+    clock = phase_time_offset(fixes, table)
+    return clock, (on_imu_axis(fixes, table, clock["delta_s"]) if clock["applied"] else fixes)
+
+
+def _done(state, fraction: float) -> None:
+    """Tell the pipeline how far through navigation the flight is (for job progress)."""
+    if getattr(state, "stage_progress", None) is not None:
+        state.stage_progress(fraction)
 
 
 def run_navigation(state, options: Filter1Options | None = None,
@@ -76,7 +120,11 @@ def run_navigation(state, options: Filter1Options | None = None,
     final = None
     if fixes is None and use_filter2:
         pass1 = run_filter1(inputs, cfg, None, opts)
+        inputs, notes["antenna_flex"] = _antenna_flex(state, inputs, pass1, opts)
+        opts = _after_antenna_flex(opts, notes["antenna_flex"])
+        _done(state, 0.3)
         f2, why = _filter2(state, pass1)
+        _done(state, 0.5)
         if f2 is None:
             notes["filter2"] = why
             stage_health.skipped(state.report, "filter2", why)
@@ -85,10 +133,19 @@ def run_navigation(state, options: Filter1Options | None = None,
             stage_health.record(state.report, "filter2", f2.health)
             fixes = f2.attitude_fix
             state.products["attitude_fix"] = fixes
+            if f2.health.status != "ok":
+                # Fixes of a filter that fails its own checks are not trusted: pass 2 runs
+                # on filter 1 alone (the attitude_fix product stays, for inspection).
+                notes["filter2_fallback"] = ("filter 1 without attitude fixes: filter 2 "
+                                             + f2.health.status + " ("
+                                             + "; ".join(f2.health.reasons) + ")")
+                fixes = None
             if getattr(f2, "innovations", None) is not None:
                 state.residuals["filter2_innovations"] = f2.innovations
             notes["filter2"] = "ran on pass 1's attitude"
             notes["filter2_report"] = f2.report
+            if fixes is not None:
+                notes["clock"], fixes = _clock_offset(cfg, fixes, pass1)
             notes["pass1_innovation_rms_ms"] = pass1.report.get("innovation_rms_ms")
             # Pass 1's stores (transition matrices, covariances) are not needed again: free
             # them before pass 2 builds its own, which halves the stage's peak memory.
@@ -99,11 +156,18 @@ def run_navigation(state, options: Filter1Options | None = None,
         notes["filter2"] = "not requested"
     if final is None:
         final = run_filter1(inputs, cfg, fixes, opts)
+    if "filter2_fallback" in notes:
+        final.report["filter2_fallback"] = notes["filter2_fallback"]
+    _done(state, 0.8)
     smoothed = smooth(final)
+    if notes.get("clock", {}).get("applied"):
+        # What pass 2 leaves between its attitude and the fixes moved to the IMU's axis.
+        notes["clock"]["residual_delta_s"] = phase_time_offset(fixes, smoothed.table).get(
+            "delta_s")
     return final, smoothed, notes
 
 
-def navigation_stage(state) -> None:
+def navigation_stage(state, name: str = "navigation") -> None:
     """Chain stage: ``products['navigation']``, ``residuals['filter1_innovations']``,
     ``report['navigation']`` (module docstring)."""
     forward, smoothed, notes = run_navigation(state)
@@ -116,5 +180,9 @@ def navigation_stage(state) -> None:
     rep["rows"] = int(len(table))
     rep.update(notes)
     state.report["navigation"] = rep
+    health = stage_health.StageHealth()
+    if "filter2_fallback" in notes:
+        health.degrade(notes["filter2_fallback"])
+    stage_health.record(state.report, name, health)
     log.info("navigation done", extra={"flight": state.flight.flight_id,
                                        "epochs": rep.get("epochs")})

@@ -9,11 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from processing.provenance import PROCESSING_VERSION, with_time_columns, write_product
-from service.catalog.db import session_scope
-from service.catalog.models import Dump, Flight, Job, Result, utcnow
+from processing.provenance import PROCESSING_VERSION
 from service.queries import block_average
-from tests.service.inproc import make_inproc
+from tests.service.inproc import add_result, make_inproc
 
 FID = "20300110T020000Z"
 T0 = 1_577_000_000.0  # GPS seconds, a whole second
@@ -38,23 +36,13 @@ def navigation_table() -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory):
-    api = make_inproc(tmp_path_factory.mktemp("queries"))
-    key = f"results/{PROCESSING_VERSION}/cfg/2030-01-10/{FID}/job-a1"
-    folder = api.settings.data_dir / "store" / key
-    meta = {"processing_version": PROCESSING_VERSION, "config_hash": "c" * 64,
-            "dump_hash": "d" * 64}
-    write_product(with_time_columns(wind_table()), folder / "wind.parquet", meta)
-    write_product(with_time_columns(navigation_table()), folder / "navigation.parquet", meta)
-    with session_scope(api.settings.catalog) as s:
-        s.add(Dump(id="d" * 64, filename="x.BLF", size_bytes=1, storage_key="dumps/x"))
-        s.add(Job(id="job", dump_id="d" * 64, processing_version=PROCESSING_VERSION,
-                  config_hash="c" * 64, job_key="k", state="succeeded"))
-        s.flush()
-        s.add(Result(id=1, flight_id=FID, job_id="job", dump_id="d" * 64,
-                     processing_version=PROCESSING_VERSION, config_hash="c" * 64,
-                     storage_key=key, products=["wind", "navigation"], documents=[]))
-        s.add(Flight(id=FID, dump_id="d" * 64, aircraft="test", utc_start=utcnow(),
-                     utc_end=utcnow(), result_id=1))
+    return store_result(make_inproc(tmp_path_factory.mktemp("queries")),
+                        {"wind": wind_table(), "navigation": navigation_table()})
+
+
+def store_result(api, products: dict[str, pd.DataFrame]):
+    """A processed flight ``FID`` in the catalog whose result holds ``products``."""
+    add_result(api, FID, "2030-01-10", products, {})
     return api
 
 
@@ -101,12 +89,26 @@ def test_heading_is_averaged_as_a_vector(api):
 def test_bad_parameters_are_422(api):
     h = api.headers("reader")
     for params in ({"rate": 7}, {"format": "xml"}, {"vars": "nonsense"},
-                   {"start": T0 + 5, "end": T0}):
+                   {"start": T0 + 5, "end": T0}, {"start": "nan"}, {"start": "-inf", "end": "inf"},
+                   {"end": "1e300"}, {"start": -5}, {"start": "yesterday"},
+                   {"start": "2030-13-40T00:00:00Z"}):
         r = api.client.get(f"/api/v1/flights/{FID}/wind", params=params, headers=h)
         assert r.status_code == 422, params
         assert r.json()["error"]["message"]
     r = api.client.get("/api/v1/flights/nope/wind", headers=h)
     assert r.status_code == 404 and "nope" in r.json()["error"]["message"]
+
+
+def test_times_as_iso_8601_utc_equal_gps_seconds(api):
+    """UTC is GPS time minus the 18 leap seconds since the GPS epoch (1980-01-06)."""
+    import datetime as dt
+
+    utc = dt.datetime(1980, 1, 6, tzinfo=dt.UTC) + dt.timedelta(seconds=T0 + 10 - 18)
+    iso = utc.isoformat()
+    a = get(api, "wind", start=T0 + 10, end=T0 + 20).json()
+    b = get(api, "wind", start=iso.replace("+00:00", "Z"), end=T0 + 20).json()
+    assert a["columns"]["gps_time_s"][0] == T0 + 10
+    assert a == b
 
 
 def test_block_average_keeps_nan_blocks_and_uses_finite_values():
