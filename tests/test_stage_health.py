@@ -43,7 +43,9 @@ def test_filter1_health_ok_and_degraded():
     assert filter1_health(_forward(1.0), rep).status == "ok"
     h = filter1_health(_forward(40.0), rep)
     assert h.status == "degraded" and "inconsistent" in h.reasons[0]
-    bad = {**rep, "gps_lag_ms": {"mean": 900.0}, "accel_bias_mg": [300, 0, 0],
-           "epochs_rejected_gate": 1500}
+    bad = {**rep, "gps_lag_ms": {"mean": 900.0}, "accel_bias_mg": [300, 0, 0]}
     h = filter1_health(_forward(1.0), bad)
-    assert h.status == "degraded" and len(h.reasons) == 3, h.reasons
+    assert h.status == "degraded" and len(h.reasons) == 2, h.reasons
+    # Many gated epochs without divergence: an effect the model lacks, left to the loop.
+    h = filter1_health(_forward(2.0), {**rep, "epochs_rejected_gate": 1500})
+    assert h.status == "ok" and "gated out" in h.warnings[0]

@@ -180,7 +180,7 @@ def navigation_stage(state, name: str = "navigation") -> None:
     rep["rows"] = int(len(table))
     rep.update(notes)
     state.report["navigation"] = rep
-    health = filter1_health(forward, rep)
+    health = filter1_health(forward, rep, Filter1Options.from_config(state.config))
     if "filter2_fallback" in notes:
         health.degrade(notes["filter2_fallback"])
     stage_health.record(state.report, name, health)
@@ -190,14 +190,22 @@ def navigation_stage(state, name: str = "navigation") -> None:
 
 #: What an IMU of this class and a GPS receiver can do; beyond it filter 1 has diverged.
 PLAUSIBLE = {"gyro_bias_deg_h": 1000.0, "accel_bias_mg": 50.0, "gps_lag_ms": (-50.0, 300.0),
-             "rejected_fraction": 0.2}
+             "rejected_fraction": 0.2, "nis_per_dof": 10.0}
 
 
-def filter1_health(forward: Filter1Result, rep: dict) -> stage_health.StageHealth:
-    """Filter 1's verdict on its last forward pass: windowed NIS of the velocity matching
-    (30 s windows: degraded when the median window exceeds 3 per degree of freedom or a
-    quarter exceed 5), the share of GPS epochs gated out, the sensor-model states inside
-    what the hardware can do."""
+def filter1_health(forward: Filter1Result, rep: dict,
+                   opts: Filter1Options | None = None) -> stage_health.StageHealth:
+    """Filter 1's verdict on its last forward pass: diverged when the windowed NIS of the
+    velocity matching (30 s windows) has a median over 10 per degree of freedom, or the
+    sensor-model states leave what the hardware can do. An unmodelled effect makes the
+    innovations larger and gates epochs out without the filter diverging: that is the closed
+    loop's to find, so a large gated share is a warning, not a degradation. The sensor
+    limits are ten times the IMU grade's bias priors (``[imu]``), at least the reference's
+    1000 deg/h and 50 mg: a UAV's MEMS triad may sit tens of mg off."""
+    opts = opts or Filter1Options()
+    limits = {"gyro_bias_deg_h": max(PLAUSIBLE["gyro_bias_deg_h"],
+                                     10.0 * opts.gyro_bias_sigma_deg_h),
+              "accel_bias_mg": max(PLAUSIBLE["accel_bias_mg"], 10.0 * opts.accel_bias_sigma_mg)}
     h = stage_health.StageHealth()
     inn = forward.innovations
     if len(inn) and "nis" in inn:
@@ -205,19 +213,20 @@ def filter1_health(forward: Filter1Result, rep: dict) -> stage_health.StageHealt
         ratio = (inn["nis"] / inn["nis_dof"].clip(lower=1)).to_numpy()
         chk = stage_health.windowed_nis(np.where(used, ratio, np.nan), 1, 150)
         h.checks["nis_per_dof"] = chk
-        if chk["windows"] and (chk["median_mean"] > 3.0 or chk["fraction_over"] > 0.25):
+        if chk["windows"] and chk["median_mean"] > PLAUSIBLE["nis_per_dof"]:
             h.degrade(f"GPS velocity innovations inconsistent (median windowed NIS per "
                       f"degree of freedom {chk['median_mean']:.1f})")
     epochs = max(int(rep.get("epochs", 0)), 1)
     rejected = rep.get("epochs_rejected_gate", 0) / epochs
     h.checks["rejected_fraction"] = {"value": rejected, "limit": PLAUSIBLE["rejected_fraction"]}
     if rejected > PLAUSIBLE["rejected_fraction"]:
-        h.degrade(f"{100 * rejected:.0f} % of GPS velocity epochs gated out")
+        h.warn(f"{100 * rejected:.0f} % of GPS velocity epochs gated out: an effect the "
+               "model lacks (see the closed loop), or GPS velocities worse than reported")
     for key in ("gyro_bias_deg_h", "accel_bias_mg"):
         worst = float(np.max(np.abs(rep.get(key, [0.0])))) if rep.get(key) else 0.0
-        h.checks[key] = {"value": worst, "limit": PLAUSIBLE[key]}
-        if not np.isfinite(worst) or worst > PLAUSIBLE[key]:
-            h.degrade(f"{key} {worst:.3g} beyond {PLAUSIBLE[key]:g}")
+        h.checks[key] = {"value": worst, "limit": limits[key]}
+        if not np.isfinite(worst) or worst > limits[key]:
+            h.degrade(f"{key} {worst:.3g} beyond {limits[key]:g}")
     lag = rep.get("gps_lag_ms", {}).get("mean")
     lo, hi = PLAUSIBLE["gps_lag_ms"]
     if lag is not None:
