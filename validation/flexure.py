@@ -50,12 +50,13 @@ def _load(seed: int, work: Path, mismatch: bool, wing_flex: float = 1.0):
     return flight, cfg, truth
 
 
-def _flex_errors(table: pd.DataFrame, truth: pd.DataFrame) -> dict:
+def _flex_errors(table: pd.DataFrame, truth: pd.DataFrame, gain: float = 1.0) -> dict:
+    """The estimate against the truth's bending times the simulated gain (``wing_flex``)."""
     t = table["gps_time_s"].to_numpy()
     tt = truth["gps_time_s"].to_numpy()
     air = np.interp(t, tt, truth["tas_ms"]) > 40.0
-    dd_true = np.interp(t, tt, truth["flex_ddot_ms"])
-    d_true = np.interp(t, tt, truth["flex_d_m"])
+    dd_true = gain * np.interp(t, tt, truth["flex_ddot_ms"])
+    d_true = gain * np.interp(t, tt, truth["flex_d_m"])
     est = table["ddot_ms"].to_numpy()
     air &= np.isfinite(est)
     if not air.any():
@@ -104,7 +105,7 @@ def main() -> None:
     t0 = time.perf_counter()
     res = estimate_flex(state)
     elapsed = time.perf_counter() - t0
-    e = _flex_errors(res.table, truth)
+    e = _flex_errors(res.table, truth, args.wing_flex)
     n = len(res.table)
     variant = "nominal" if args.nominal else "mismatch"
     print(f"flexure filter on turbulence_leg seed {args.seed} ({variant}, wing_flex "
@@ -114,9 +115,10 @@ def main() -> None:
           f"({n / elapsed:.0f} samples/s)")
     print(f"  flex vertical velocity removed RMS  {e['ddot_rms']:.3f} m/s "
           f"(truth {e['ddot_true_rms']:.3f}; paper {PAPER['flex_w_removed_ms']})")
+    share = (f"{100 * e['ddot_err_rms'] / e['ddot_true_rms']:.1f} % of the signal"
+             if e["ddot_true_rms"] > 0 else "rigid wing: no signal")
     print(f"  tip velocity error RMS              {e['ddot_err_rms']:.4f} m/s "
-          f"({100 * e['ddot_err_rms'] / e['ddot_true_rms']:.1f} % of the signal), "
-          f"correlation {e['corr']:.4f}")
+          f"({share}), correlation {e['corr']:.4f}")
     print(f"  tip displacement RMS                {100 * e['d_rms']:.2f} cm "
           f"(truth {100 * e['d_true_rms']:.2f}; paper {100 * PAPER['tip_rms_m']:.0f}), "
           f"mean {1000 * e['d_mean']:.2f} mm")
@@ -125,7 +127,7 @@ def main() -> None:
           f"{rep['gamma_rad_per_m']:.3f} rad/m (simulated {-1.5 / 9.1:.3f}); apparent bias "
           f"at 1 g {np.round(rep['apparent_bias_1g_ms2'], 4).tolist()} m/s^2")
     state_imu = FlightState(flight, cfg)
-    e_imu = _flex_errors(estimate_flex(state_imu).table, truth)
+    e_imu = _flex_errors(estimate_flex(state_imu).table, truth, args.wing_flex)
     print(f"  on raw gyro rates (no navigation)   error {e_imu['ddot_err_rms']:.4f} m/s, "
           f"correlation {e_imu['corr']:.4f}")
 
@@ -141,6 +143,9 @@ def main() -> None:
     wind = state.products["wind"]
     for k, seg in enumerate(doc["segments"]):
         c = seg["components"]
+        if "w_no_flex" not in c:
+            print(f"segment {k}: no flex terms in the wind (no flex product)")
+            continue
         sel = (wind["gps_time_s"] >= seg["start_gps_time_s"]) & \
             (wind["gps_time_s"] <= seg["end_gps_time_s"])
         t = wind["gps_time_s"].to_numpy()[sel]
