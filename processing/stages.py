@@ -62,8 +62,10 @@ STAGES: tuple[Stage, ...] = (
     Stage("navigation", "processing.navigation.stage:navigation_stage", None, "imu", (),
           ("products.navigation", "products.attitude_fix", "residuals.filter1_innovations",
            "residuals.filter2_innovations", "report.navigation"),
-          ("gps1_m", "gps2_m", "imu", "phase_sign", "align_to_carrier_phase", "source")
-          + _NAV_MODEL,
+          # pass 1's flexure filter takes the wing's bending out of the antennas' velocities
+          ("gps1_m", "gps2_m", "imu", "phase_sign", "align_to_carrier_phase", "source",
+           "probe_m", "probe.accel_roll_deg", "wing", "tas_min_ms", "model.adp_time_offset",
+           "model.probe_lever_arm") + _NAV_MODEL,
           rerun_by_loop=True),
     Stage("flexure", "processing.flexure:flex_stage", "navigation", "adp_accel",
           ("navigation",),
