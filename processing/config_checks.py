@@ -9,11 +9,13 @@ file, the table and the key.
 
 from __future__ import annotations
 
+import datetime as dt
 import math
 from numbers import Real
 
 #: Tables of an aircraft.toml; any of them may be left out.
-TABLES = ("aircraft", "positions", "probe", "temperature", "model", "clock", "bus", "imu")
+TABLES = ("aircraft", "positions", "probe", "temperature", "model", "clock", "bus", "imu",
+          "wing", "gps", "plausibility")
 
 #: (table, key) -> (low, high), inclusive, in the key's own unit.
 RANGES = {
@@ -31,6 +33,8 @@ RANGES = {
     ("temperature", "lambda_e"): (1e-4, 1e3),  # 1/s
     ("temperature", "alpha_housing"): (0.0, 1e3),
     ("clock", "gps_min_latency_ms"): (0.0, 1000.0),
+    ("wing", "semi_span_m"): (0.5, 40.0),
+    ("wing", "dihedral_deg"): (-20.0, 20.0),
 }
 
 
@@ -54,6 +58,9 @@ def _finite_everywhere(value, where: str, source: str) -> None:
             _finite_everywhere(v, f"{where}[{i}]", source)
     elif _is_number(value) and not math.isfinite(value):
         raise _error(f"{source}: {where} = {value!r} is not a finite number")
+    elif isinstance(value, (dt.date, dt.time)):
+        raise _error(f"{source}: {where} = {value.isoformat()} is a TOML date or time; no "
+                     "configuration value is one")
 
 
 def _check_range(table: str, key: str, value, source: str) -> None:

@@ -57,7 +57,8 @@ def test_a_failing_diagnosis_marks_the_diagnosis_not_the_products(tmp_path):
     c = jobs.claim(api.ctx, up["job_id"])
     ingested = ingest([blf])
     flight = ingested.flights[0]
-    flight.streams = {}  # the loop cannot rerun filter 1 on this flight
+    # An IMU stream without its rates: the loop cannot rerun filter 1 on this flight.
+    flight.streams = {**flight.streams, "imu": flight.streams["imu"][["gps_time_s"]]}
     out = FlightOutput(flight.flight_id, tmp_path / "out", ["wind"], {})
     stages = jobs.Stages(api.ctx, c)
     assert not jobs.diagnose_or_record(api.ctx, c, stages, ingested, [out],

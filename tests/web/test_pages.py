@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import io
+import json
 import re
 import time
 
@@ -22,7 +23,14 @@ from service.catalog.models import Token
 from service.web import data, series
 from service.web.session import COOKIE, LOGIN_COOKIE
 from tests.service.inproc import make_inproc
-from tests.web.archive import START_GPS_S, gps_to_utc, many_flights, publish, synthetic_flight
+from tests.web.archive import (
+    DIAGNOSIS_EXAMPLE,
+    START_GPS_S,
+    gps_to_utc,
+    many_flights,
+    publish,
+    synthetic_flight,
+)
 
 FLIGHT = "20260501T020144Z"
 HOURS = 0.5
@@ -283,7 +291,9 @@ def test_the_flight_table_filters_sorts_and_pages_like_the_truth(site):
 def test_the_flight_table_shows_health_the_loops_finding_and_refuses_bad_queries(site):
     c, h = fresh(site), site.headers("reader")
     html = c.get("/?aircraft=D-TEST", headers=h).text
-    assert "h-degraded" in html and "found gps_lag" in html  # from report.json, diagnosis
+    first = json.loads(DIAGNOSIS_EXAMPLE.read_text())["iterations"][0]["effect"]
+    assert "h-degraded" in html  # from report.json
+    assert f"found {first}" in html  # the example diagnosis's first finding
     for bad in ("sort=colour", "per_page=7", "date_from=yesterday", "order=up", "page=0"):
         assert c.get(f"/?{bad}", headers=h).status_code == 422, bad
 
