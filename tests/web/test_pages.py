@@ -438,7 +438,7 @@ def test_the_result_figures_are_served_and_nothing_else(site):
         assert c.get(f"/flights/{FLIGHT}/figures/{bad}", headers=h).status_code == 404, bad
 
 
-def test_a_window_downloads_as_csv_and_parquet_with_exactly_its_rows(site):
+def test_a_window_downloads_as_csv_and_parquet_with_exactly_its_rows(site, tmp_path):
     c, h = fresh(site), site.headers("reader")
     t, _, _ = raw(site, "wind", "u_ms")
     a, b = float(t[1000]), float(t[1000]) + 30.0
@@ -453,4 +453,12 @@ def test_a_window_downloads_as_csv_and_parquet_with_exactly_its_rows(site):
               f"&end={b}", headers=h)
     table = pq.read_table(io.BytesIO(r.content))
     assert table.num_rows == 600 and table["gps_time_s"].to_numpy().min() >= a
+    r = c.get(f"/flights/{FLIGHT}/download?product=wind&format=netcdf&start={a}&end={b}",
+              headers=h)
+    assert r.status_code == 200 and r.headers["content-disposition"].endswith('.nc"')
+    import xarray as xr
+
+    (tmp_path / "w.nc").write_bytes(r.content)
+    with xr.open_dataset(tmp_path / "w.nc") as ds:
+        assert ds.sizes[next(d for d in ds.sizes if "time" in d)] == 600
     assert c.get(f"/flights/{FLIGHT}/download?format=xls", headers=h).status_code == 422
