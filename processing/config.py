@@ -76,6 +76,9 @@ class AircraftConfig:
     gps_min_latency_ms: float = 22.0
     #: products stamped on GPS time by the carrier phase's check of the clock map
     align_to_carrier_phase: bool = True
+    #: [clock] inertial_samples: what a 40 Hz IMU or probe-accelerometer value stands for,
+    #: "instantaneous" or "interval_mean" (processing.inertial_samples)
+    inertial_samples: str = "instantaneous"
     dbc: str | None = None
     #: filter-1 options for this aircraft's IMU grade ([imu] table; field names of
     #: processing.navigation.filter1.Filter1Options, e.g. gyro_bias_sigma_deg_h)
@@ -180,6 +183,11 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         raise ConfigError(f"{source}: [clock].align_to_carrier_phase must be true or false, "
                           f"not {align!r}")
     cfg.align_to_carrier_phase = align
+    samples = clock.get("inertial_samples", "instantaneous")
+    if samples not in ("instantaneous", "interval_mean"):
+        raise ConfigError(f"{source}: [clock].inertial_samples must be \"instantaneous\" or "
+                          f"\"interval_mean\", not {samples!r}")
+    cfg.inertial_samples = samples
     cfg.dbc = data.get("bus", {}).get("dbc")
     imu = data.get("imu", {})
     if not isinstance(imu, dict):

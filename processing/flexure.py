@@ -64,6 +64,7 @@ from numba import njit
 from scipy import signal
 
 from processing import frames, stage_health
+from processing.inertial_samples import inertial_stream
 from processing.kalman import quad, scalar_update
 from processing.navigation.inputs import regularise_imu_times
 from processing.stage_health import StageHealth
@@ -333,8 +334,9 @@ def _known_ms(config, effect: str, key: str) -> float:
 
 def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
     """Probe accelerometers, IMU specific force and body rates at the probe sample times."""
-    acc = state.flight.streams["adp_accel"]
-    imu = state.flight.streams["imu"]
+    convention = state.config.inertial_samples
+    acc = inertial_stream(state.flight.streams, "adp_accel", convention)
+    imu = inertial_stream(state.flight.streams, "imu", convention)
     # Both boards sample on steady oscillators; their frames' arrival stamps carry the bus's
     # jitter (a few ms at worst), which at the bending mode's tip acceleration (tens of
     # m/s^2 at 4 Hz) would be metres per second squared of error.
@@ -352,8 +354,9 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
     if nav is not None and all(f"accel_bias_{a}_ms2" in nav for a in "xyz"):
         tn = nav["gps_time_s"].to_numpy(float)
         fi = fi - np.column_stack([np.interp(ti, tn, nav[f"accel_bias_{a}_ms2"]) for a in "xyz"])
-    # Both triads report means over the 25 ms before their stamps: interpolating the IMU
-    # means to the probe stamps compares like with like.
+    # Both triads' samples stand for means over the 25 ms before their stamps (as given, or
+    # made so by processing.inertial_samples): interpolating the IMU means to the probe
+    # stamps compares like with like.
     f1 = _rate_at(ti, fi, t)
     if nav is not None and all(c in nav for c in ("p_rads", "q_rads", "r_rads")):
         ts = nav["gps_time_s"].to_numpy(float)

@@ -180,6 +180,9 @@ class Filter1Options:
     accel_bias_rw_mg_sqrt_s: float = 2e-3
     accel_cross_sigma_mrad: float = 2.0
     accel_cross_rw_mrad_sqrt_s: float = 1e-4
+    #: prior of the accelerometer triad's rotation about body y (the part of the Eq. 26
+    #: angles dtheta_a1 = dtheta_a3); see :func:`initial_covariance`
+    accel_pitch_rotation_sigma_mrad: float = 0.1
     position_rw_m_sqrt_s: float = 0.01
     unmodelled_bias_time_s: float = 1.0
     init_tilt_sigma_deg: float = 2.0
@@ -297,7 +300,16 @@ def _diag_blocks(opts: Filter1Options, ix: np.ndarray, n: int, values: dict) -> 
 
 
 def initial_covariance(opts: Filter1Options, ix, n, heading_sigma_deg: float) -> np.ndarray:
-    """Diagonal P0 (SI units squared)."""
+    """P0 (SI units squared): diagonal but for the accelerometers' x-z angles.
+
+    A common rotation of the accelerometer triad about body y cannot be told from pitch:
+    velocity matching sees the accelerometers' tilt, the carrier-phase baseline lies along y
+    and fixes roll and heading only, and the gyro cross-axis angles absorb what the rotation
+    does to the rates. Left at the cross-axis prior, that direction is set by the priors and
+    the flight's few turns, and the pitch wanders with it by tenths of a degree. So the
+    accelerometer triad is the pitch reference: dtheta_a1 and dtheta_a3 keep their
+    non-orthogonal part (dtheta_a1 = -dtheta_a3) at the cross-axis prior, and their rotation
+    part (dtheta_a1 = dtheta_a3) gets ``accel_pitch_rotation_sigma_mrad``."""
     tilt = opts.init_tilt_sigma_deg * _DEG
     sig = {
         "att": np.array([tilt, tilt, heading_sigma_deg * _DEG]),
@@ -309,7 +321,15 @@ def initial_covariance(opts: Filter1Options, ix, n, heading_sigma_deg: float) ->
         "accel_cross_axis": opts.accel_cross_sigma_mrad * 1e-3,
         "gps_lag": opts.initial_gps_lag_sigma_s,
     }
-    return np.diag(_diag_blocks(opts, ix, n, sig) ** 2)
+    p0 = np.diag(_diag_blocks(opts, ix, n, sig) ** 2)
+    k = ix[_B["accel_cross_axis"]]
+    if k >= 0:
+        sym, rot = opts.accel_cross_sigma_mrad * 1e-3, opts.accel_pitch_rotation_sigma_mrad * 1e-3
+        i, j = k + 1, k + 4  # dtheta_a1, dtheta_a3
+        # a1 = s + r, a3 = -s + r with s ~ sym, r ~ rot
+        p0[i, i] = p0[j, j] = sym**2 + rot**2
+        p0[i, j] = p0[j, i] = rot**2 - sym**2
+    return p0
 
 
 def process_noise(opts: Filter1Options, ix, n) -> np.ndarray:

@@ -30,6 +30,7 @@ import logging
 import numpy as np
 
 from processing import stage_health
+from processing.inertial_samples import inertial_stream
 from processing.navigation.antenna_flex import remove_antenna_flex
 from processing.navigation.clock_offset import on_imu_axis, phase_time_offset
 from processing.navigation.filter1 import Filter1Options, Filter1Result, run_filter1
@@ -38,6 +39,11 @@ from processing.navigation.inputs import build_inputs
 from processing.navigation.smoother import smooth
 
 log = logging.getLogger(__name__)
+
+#: filter 2 is run again while the clock offset still moves by more than this (s)
+CLOCK_TOLERANCE_S = 0.0005
+#: at most this many clock-offset estimates (filter 2 runs) per flight
+CLOCK_ITERATIONS = 4
 
 PRODUCT_COLUMNS = ("gps_time_s", "lat_deg", "lon_deg", "alt_m", "vn_ms", "ve_ms", "vd_ms",
                    "roll_deg", "pitch_deg", "heading_deg", "p_rads", "q_rads", "r_rads",
@@ -86,16 +92,45 @@ def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
                                                                 opts.flex_vertical_sigma_ms))
 
 
-def _clock_offset(cfg, fixes, pass1) -> tuple[dict, object]:
-    """The IMU axis less GPS time from the attitude fixes against pass 1 smoothed, and the
-    fixes as pass 2 should see them: their values at the IMU axis's epoch instants
-    (``[clock] align_to_carrier_phase``; :mod:`processing.navigation.clock_offset`)."""
+def _clock_offset(state, f2, pass1) -> tuple[dict, object, object]:
+    """The IMU axis less GPS time from the attitude fixes against pass 1 smoothed; the fixes
+    as pass 2 should see them (their values at the IMU axis's epoch instants) and the filter
+    2 run they came from (``[clock] align_to_carrier_phase``;
+    :mod:`processing.navigation.clock_offset`).
+
+    Filter 2 propagates its attitude between epochs with pass 1's rates, so its fixes lean
+    towards the IMU's axis and a first estimate falls short of the offset (by a fifth on the
+    independent flights). Filter 2 therefore runs again on pass 1 moved by the offset found
+    so far, until what is left is below ``CLOCK_TOLERANCE_S`` (at most
+    ``CLOCK_ITERATIONS`` runs); the fixes of the last run stand on GPS time.
+    """
+    cfg = state.config
+    fixes = f2.attitude_fix
     if not cfg.align_to_carrier_phase:
         return {"applied": False, "reason": "switched off ([clock] align_to_carrier_phase)"}, \
-            fixes
+            fixes, f2
     table = smooth(pass1).table
     clock = phase_time_offset(fixes, table)
-    return clock, (on_imu_axis(fixes, table, clock["delta_s"]) if clock["applied"] else fixes)
+    total, steps = 0.0, []
+    while clock["applied"] and len(steps) < CLOCK_ITERATIONS:
+        total += clock["delta_s"]
+        steps.append(clock["delta_s"])
+        if abs(clock["delta_s"]) < CLOCK_TOLERANCE_S:
+            break
+        moved = dataclasses.replace(
+            pass1, epochs=pass1.epochs.assign(gps_time_s=pass1.epochs["gps_time_s"] - total),
+            table=pass1.table.assign(gps_time_s=pass1.table["gps_time_s"] - total))
+        again, _ = _filter2(state, moved)
+        if again is None or again.health.status != "ok":
+            break
+        f2, fixes = again, again.attitude_fix
+        clock = phase_time_offset(fixes, table.assign(gps_time_s=table["gps_time_s"] - total))
+        clock["applied"] = clock["applied"] or abs(clock.get("delta_s", 0.0)) < CLOCK_TOLERANCE_S
+    if not steps:
+        return clock, fixes, f2
+    clock.update(delta_s=total, applied=True, iterations_s=steps,
+                 delta_first_estimate_s=steps[0])
+    return clock, on_imu_axis(fixes, table, total), f2
 
 
 def _done(state, fraction: float) -> None:
@@ -113,7 +148,8 @@ def run_navigation(state, options: Filter1Options | None = None,
     if "imu" in streams:
         # Known IMU errors of the configuration (tables instead of true/false) are removed
         # from the measurements before the filter sees them.
-        streams["imu"] = apply_known_imu_errors(streams["imu"], cfg)
+        streams["imu"] = apply_known_imu_errors(
+            inertial_stream(streams, "imu", cfg.inertial_samples), cfg)
     inputs = build_inputs(streams, cfg)
     fixes = state.products.get("attitude_fix")
     notes: dict = {}
@@ -124,6 +160,8 @@ def run_navigation(state, options: Filter1Options | None = None,
         opts = _after_antenna_flex(opts, notes["antenna_flex"])
         _done(state, 0.3)
         f2, why = _filter2(state, pass1)
+        if f2 is not None and f2.health.status == "ok":
+            notes["clock"], aligned, f2 = _clock_offset(state, f2, pass1)
         _done(state, 0.5)
         if f2 is None:
             notes["filter2"] = why
@@ -131,8 +169,8 @@ def run_navigation(state, options: Filter1Options | None = None,
             final = pass1
         else:
             stage_health.record(state.report, "filter2", f2.health)
-            fixes = f2.attitude_fix
-            state.products["attitude_fix"] = fixes
+            fixes = aligned if "clock" in notes else f2.attitude_fix
+            state.products["attitude_fix"] = f2.attitude_fix
             if f2.health.status != "ok":
                 # Fixes of a filter that fails its own checks are not trusted: pass 2 runs
                 # on filter 1 alone (the attitude_fix product stays, for inspection).
@@ -144,8 +182,6 @@ def run_navigation(state, options: Filter1Options | None = None,
                 state.residuals["filter2_innovations"] = f2.innovations
             notes["filter2"] = "ran on pass 1's attitude"
             notes["filter2_report"] = f2.report
-            if fixes is not None:
-                notes["clock"], fixes = _clock_offset(cfg, fixes, pass1)
             notes["pass1_innovation_rms_ms"] = pass1.report.get("innovation_rms_ms")
             # Pass 1's stores (transition matrices, covariances) are not needed again: free
             # them before pass 2 builds its own, which halves the stage's peak memory.

@@ -500,4 +500,6 @@ def declared_aircraft(cfg: SensorConfig, undeclared: set[str] | None = None) -> 
         "probe": probe,
         "temperature": temperature,
         "model": model,
+        # The simulated triads report means over the 25 ms before each sample (sensors.py).
+        "clock": {"inertial_samples": "interval_mean"},
     }
