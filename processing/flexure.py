@@ -381,7 +381,8 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
 
 
 def _airborne(state, t: np.ndarray) -> np.ndarray:
-    """Samples where the impact pressure says the aircraft flies (above ``tas_min_ms``).
+    """Samples where the impact pressure says the aircraft flies (above ``tas_min_ms``) and
+    the wheels are off the runway (:func:`_off_runway`).
 
     Sea-level density makes the threshold conservative: at altitude the same impact
     pressure means a higher airspeed.
@@ -391,7 +392,39 @@ def _airborne(state, t: np.ndarray) -> np.ndarray:
         return np.ones(t.size, bool)
     q_min = 0.5 * 1.225 * state.config.tas_min_ms**2
     q = np.interp(t, adp["gps_time_s"].to_numpy(float), adp["q_pa"].to_numpy(float))
-    return np.nan_to_num(q) >= q_min
+    return (np.nan_to_num(q) >= q_min) & _off_runway(state, t, q_min)
+
+
+#: the wheels are taken to be on the runway until the height has left it by this much (m)
+RUNWAY_MARGIN_M = 3.0
+#: a record that starts (or ends) below this impact pressure x the flying one is on a runway
+RUNWAY_Q_FACTOR = 2.0
+
+
+def _off_runway(state, t: np.ndarray, q_min: float) -> np.ndarray:
+    """False on the take-off roll and the landing roll above flying speed.
+
+    Fast on the runway the impact pressure is a flying one while the wheels still carry
+    part of the weight (and pass on the runway's bumps): the wing's load is not the
+    specific force, and the bending filter, told so, drifts by metres. A record that starts
+    slow (the DIO logs from taxi speed) is on the runway until the navigation's height has
+    risen ``RUNWAY_MARGIN_M`` above its first value; one that ends slow, from the last time
+    the height was that far above its last value.
+    """
+    out = np.ones(t.size, bool)
+    nav = state.products.get("navigation")
+    adp = state.flight.streams.get("adp")
+    if nav is None or "alt_m" not in nav or len(nav) < 2:
+        return out
+    tn, h = nav["gps_time_s"].to_numpy(float), nav["alt_m"].to_numpy(float)
+    q = np.interp(tn[[0, -1]], adp["gps_time_s"].to_numpy(float), adp["q_pa"].to_numpy(float))
+    away = np.abs(h - h[0]) > RUNWAY_MARGIN_M
+    if q[0] < RUNWAY_Q_FACTOR * q_min and away.any():
+        out &= t >= tn[np.argmax(away)]
+    away = np.abs(h - h[-1]) > RUNWAY_MARGIN_M
+    if q[1] < RUNWAY_Q_FACTOR * q_min and away.any():
+        out &= t <= tn[len(away) - 1 - np.argmax(away[::-1])]
+    return out
 
 
 # ------------------------------------------------------------------ running it
@@ -507,12 +540,12 @@ def estimate_flex(state, opts: FlexOptions | None = None) -> FlexResult:
         r_acc = matched_noise(nu[inp.ok, :3], nu_std[inp.ok, :3], r_acc,
                               opts.accel_sigma_floor_ms2)
         xs, sd, nu, nu_std, _ = run_filter(*args, r_acc, opts.virtual_sigma_m**2)
-    # No estimate where the filter did not run (on the ground, before the first sample).
-    run = np.cumsum(inp.ok) > 0
-    xs[~run] = np.nan
+    # No estimate where the filter does not measure the wing: on the ground (before the
+    # first sample, on a runway, after the last), where it would only coast.
+    run = (np.cumsum(inp.ok) > 0) & (np.cumsum(inp.ok[::-1])[::-1] > 0) & inp.airborne
     table = pd.DataFrame({"gps_time_s": inp.t})
     for i, name in enumerate(STATE_NAMES[:8]):
-        table[name] = xs[:, i]
+        table[name] = np.where(run, xs[:, i], np.nan)
     table["d_std_m"] = sd[:, 0]
     table["ddot_std_ms"] = sd[:, 1]
     table["airborne"] = inp.airborne

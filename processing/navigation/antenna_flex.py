@@ -64,22 +64,53 @@ def _flex_on(state, nav_table):
     return res, None
 
 
-def remove_antenna_flex(state, inputs: FilterInputs, pass1) -> tuple[FilterInputs, dict]:
+def bent_baseline(flex_table, config):
+    """The antenna baseline (gps2 - gps1, body axes, m) as the wing bends, as a function of
+    time: each antenna moves by its share of the probe's bending along its wing's normal.
+
+    Symmetric bending lifts both tips alike, so the baseline keeps its direction, but with
+    dihedral the normals lean inboard and the baseline shortens by ``2 d sin G`` at the tips
+    (11 cm for half a metre of bending): left out, that is over half an L1 cycle of double
+    difference on a long-baseline satellite pair, enough to fail the ambiguities in turns.
+    """
+    t_f = flex_table["gps_time_s"].to_numpy()
+    d = flex_table["d_m"].to_numpy()
+    ok = np.isfinite(d)
+    r0 = np.asarray(config.gps2_m, float) - np.asarray(config.gps1_m, float)
+    if ok.sum() < 2:
+        return None
+    span, probe_shape = config.wing.semi_span_m, span_shape(config.probe_m[1],
+                                                            config.wing.semi_span_m)
+    move = sum(sign * span_shape(pos[1], span) / probe_shape
+               * wing_normal(pos[1], config.wing.dihedral_deg)
+               for sign, pos in ((-1.0, config.gps1_m), (1.0, config.gps2_m)))
+    t_ok, d_ok = t_f[ok], d[ok]
+
+    def at(t_s: np.ndarray) -> np.ndarray:
+        # No bending estimate on the ground: the baseline is the declared one there.
+        dp = np.interp(t_s, t_ok, d_ok, left=0.0, right=0.0)
+        return r0[None, :] + dp[:, None] * move[None, :]
+
+    return at
+
+
+def remove_antenna_flex(state, inputs: FilterInputs, pass1):
     """GPS velocities less the bending velocity at each antenna (module docstring).
 
-    Returns the corrected inputs (a copy) and a report; the inputs come back unchanged, with
-    the reason, when the bending cannot be estimated.
+    Returns the corrected inputs (a copy), a report and the bent baseline
+    (:func:`bent_baseline`, for filter 2); the inputs come back unchanged, with the reason
+    and no baseline, when the bending cannot be estimated.
     """
     table = pass1.table
     res, why = _flex_on(state, table)
     if res is None:
-        return inputs, {"applied": False, "reason": why}
+        return inputs, {"applied": False, "reason": why}, None
     cfg = state.config
     t_f = res.table["gps_time_s"].to_numpy()
     dd = res.table["ddot_ms"].to_numpy()
     ok = np.isfinite(dd)
     if ok.sum() < 2:
-        return inputs, {"applied": False, "reason": "no airborne bending estimate"}
+        return inputs, {"applied": False, "reason": "no airborne bending estimate"}, None
     ep = pass1.epochs
     lag = np.interp(inputs.gps.t_s, ep["gps_time_s"].to_numpy(), ep["gps_lag_s"].to_numpy())
     t_imu = inputs.gps.t_s - lag
@@ -110,4 +141,11 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1) -> tuple[FilterInput
            "probe_tip_velocity_rms_ms": res.report["tip_velocity_rms_ms"]}
     log.info("antenna flex removed", extra={"flight": state.flight.flight_id,
                                              "removed_rms_ms": removed})
-    return out, rep
+    baseline = bent_baseline(res.table, cfg)
+    if baseline is not None:
+        ep_t = inputs.gps.t_s
+        change = np.linalg.norm(baseline(ep_t), axis=1) - np.linalg.norm(baseline(ep_t[:1]),
+                                                                          axis=1)[0]
+        rep["baseline_length_change_m"] = {"min": float(np.min(change)),
+                                           "max": float(np.max(change))}
+    return out, rep, baseline

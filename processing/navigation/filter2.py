@@ -470,7 +470,7 @@ def _initial(prior_ang, prior_rate, prior_std, n, second_order, scale_state, sca
 
 
 @njit(cache=True)
-def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_std, r_b, lam,
+def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_std, r_b_ep, lam,
          par, qp, second_order, scale_state):
     t_n, s_n = sd.shape
     n = _n_states(second_order, scale_state)
@@ -558,7 +558,7 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
             sig = np.sqrt(np.array([p[0, 0], p[1, 1], p[2, 2]]))
             counters[1] += 1
             ok, nint, ang, _, _ = search_ambiguities(y, dlos, x[:3].copy(), sig, scale_now,
-                                                     r_b, lam, sigma_sd, k_box, max_box,
+                                                     r_b_ep[e], lam, sigma_sd, k_box, max_box,
                                                      ratio_min)
             if ok:
                 counters[2] += 1
@@ -592,7 +592,7 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
                 if avail[s] and not known[s]:
                     dl = np.zeros((1, 3))
                     dl[0] = los[e, s] - los[e, ref]
-                    pred, jac = dd_geometry(x[:3], scale_now, dl, r_b, lam)
+                    pred, jac = dd_geometry(x[:3], scale_now, dl, r_b_ep[e], lam)
                     hrow = np.zeros(n)
                     hrow[:3] = jac[0, :3]
                     if scale_state:
@@ -622,7 +622,7 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
                 y[c] = sd[e, s] - sd[e, ref] - (amb[s] - amb[ref])
                 dlos[c] = los[e, s] - los[e, ref]
             nu, h, r = measurement_model(x, prior_ang[e], prior_rate[e], meas_std[e],
-                                         rate_sigma, rate_lead[e], y, dlos, r_b, lam,
+                                         rate_sigma, rate_lead[e], y, dlos, r_b_ep[e], lam,
                                          sigma_sd, second_order, scale_state)
             s_mat = h @ p @ h.T + r
             n_out = 0
@@ -652,7 +652,7 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
         if mode == -1:
             nu, h, r = measurement_model(x, prior_ang[e], prior_rate[e], meas_std[e],
                                          rate_sigma, rate_lead[e], np.zeros(0),
-                                         np.zeros((0, 3)), r_b, lam, sigma_sd, second_order,
+                                         np.zeros((0, 3)), r_b_ep[e], lam, sigma_sd, second_order,
                                          scale_state)
             idx = np.zeros(0, dtype=np.int64)
             m = 0
@@ -719,7 +719,7 @@ def _epoch_grid(phase1: pd.DataFrame, phase2: pd.DataFrame) -> np.ndarray:
 def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
                 baseline_body_m: np.ndarray, config=None,
                 options: Filter2Options | None = None,
-                rates: pd.DataFrame | None = None) -> Filter2Result:
+                rates: pd.DataFrame | None = None, baseline_body_at=None) -> Filter2Result:
     """Filter 2 over a flight (module docstring).
 
     ``phase1``/``phase2``: ingested ``gps1_phase``/``gps2_phase`` tables; ``prior``: filter
@@ -728,7 +728,9 @@ def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
     gps1 antenna position, body axes (m); ``config``: an AircraftConfig (its ``[model]``
     switches ``second_order_attitude`` and ``cycle_slips``, and ``phase_sign``) or None;
     ``rates``: body rates ``gps_time_s roll_rad pitch_rad p_rads q_rads r_rads`` at any rate
-    (filter 1's 40 Hz table) for the "gyro" rate measurements; None: the prior's.
+    (filter 1's 40 Hz table) for the "gyro" rate measurements; None: the prior's;
+    ``baseline_body_at``: the baseline as the wing bends, a function of the epochs' GPS times
+    giving (n, 3) body vectors (m); None: ``baseline_body_m`` throughout.
     """
     opt = _options_for(config, options)
     r_b = np.asarray(baseline_body_m, dtype=float).reshape(3)
@@ -747,9 +749,12 @@ def run_filter2(phase1: pd.DataFrame, phase2: pd.DataFrame, prior: pd.DataFrame,
     arrays = cp.epoch_arrays(sd, epochs)
     rates, lead = rate_measurements(pri, opt.rate_source if opt.interval else "epoch",
                                     opt.max_gap_s, prior if rates is None else rates)
+    r_b_ep = np.ascontiguousarray(np.broadcast_to(r_b, (epochs.size, 3)) if
+                                  baseline_body_at is None else baseline_body_at(epochs),
+                                  dtype=float)
     out = _run(epochs, arrays.sd, arrays.arc, arrays.los, arrays.elevation,
                np.ascontiguousarray(pri.angles), np.ascontiguousarray(rates), lead,
-               np.ascontiguousarray(pri.angle_std), _measurement_std(pri.angle_std, opt), r_b,
+               np.ascontiguousarray(pri.angle_std), _measurement_std(pri.angle_std, opt), r_b_ep,
                frames.L1_WAVELENGTH_M, opt.params(),
                opt.noise_params(bool(opt.second_order)), bool(opt.second_order),
                bool(opt.estimate_baseline_scale))

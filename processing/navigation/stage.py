@@ -52,8 +52,9 @@ PRODUCT_COLUMNS = ("gps_time_s", "lat_deg", "lon_deg", "alt_m", "vn_ms", "ve_ms"
                    "accel_bias_y_ms2", "accel_bias_z_ms2", "gps_lag_s")
 
 
-def _filter2(state, pass1: Filter1Result):
-    """Filter 2's attitude fixes with pass 1 as prior, or (None, reason)."""
+def _filter2(state, pass1: Filter1Result, baseline_at=None):
+    """Filter 2's attitude fixes with pass 1 as prior, or (None, reason); ``baseline_at``:
+    the baseline as the wing bends (``antenna_flex.bent_baseline``), or the declared one."""
     try:
         mod = importlib.import_module("processing.navigation.filter2")
     except ImportError as exc:
@@ -67,14 +68,15 @@ def _filter2(state, pass1: Filter1Result):
         return None, "no carrier-phase streams for both boards; filter 2 skipped"
     cfg = state.config
     baseline = np.asarray(cfg.gps2_m, float) - np.asarray(cfg.gps1_m, float)
-    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg, rates=pass1.table)
+    res = run_filter2(ph1, ph2, pass1.epochs, baseline, cfg, rates=pass1.table,
+                      baseline_body_at=baseline_at)
     return res, None
 
 
 def _antenna_flex(state, inputs, pass1, opts: Filter1Options):
     """Pass 2's GPS velocities with the antennas' bending velocity removed (when on)."""
     if not opts.antenna_flex_correction:
-        return inputs, {"applied": False, "reason": "switched off"}
+        return inputs, {"applied": False, "reason": "switched off"}, None
     return remove_antenna_flex(state, inputs, pass1)
 
 
@@ -92,7 +94,7 @@ def _after_antenna_flex(opts: Filter1Options, rep: dict) -> Filter1Options:
                                                                 opts.flex_vertical_sigma_ms))
 
 
-def _clock_offset(state, f2, pass1) -> tuple[dict, object, object]:
+def _clock_offset(state, f2, pass1, baseline_at=None) -> tuple[dict, object, object]:
     """The IMU axis less GPS time from the attitude fixes against pass 1 smoothed; the fixes
     as pass 2 should see them (their values at the IMU axis's epoch instants) and the filter
     2 run they came from (``[clock] align_to_carrier_phase``;
@@ -120,7 +122,7 @@ def _clock_offset(state, f2, pass1) -> tuple[dict, object, object]:
         moved = dataclasses.replace(
             pass1, epochs=pass1.epochs.assign(gps_time_s=pass1.epochs["gps_time_s"] - total),
             table=pass1.table.assign(gps_time_s=pass1.table["gps_time_s"] - total))
-        again, _ = _filter2(state, moved)
+        again, _ = _filter2(state, moved, baseline_at)
         if again is None or again.health.status != "ok":
             break
         f2, fixes = again, again.attitude_fix
@@ -156,12 +158,12 @@ def run_navigation(state, options: Filter1Options | None = None,
     final = None
     if fixes is None and use_filter2:
         pass1 = run_filter1(inputs, cfg, None, opts)
-        inputs, notes["antenna_flex"] = _antenna_flex(state, inputs, pass1, opts)
+        inputs, notes["antenna_flex"], baseline_at = _antenna_flex(state, inputs, pass1, opts)
         opts = _after_antenna_flex(opts, notes["antenna_flex"])
         _done(state, 0.3)
-        f2, why = _filter2(state, pass1)
+        f2, why = _filter2(state, pass1, baseline_at)
         if f2 is not None and f2.health.status == "ok":
-            notes["clock"], aligned, f2 = _clock_offset(state, f2, pass1)
+            notes["clock"], aligned, f2 = _clock_offset(state, f2, pass1, baseline_at)
         _done(state, 0.5)
         if f2 is None:
             notes["filter2"] = why
