@@ -243,9 +243,14 @@ def run_filter(t, z, ok, f1, w, wd, dn, r, nv, v0, x0, p0, q_jerk, q_rw, r_acc, 
     hv[0] = 1.0
     ph = np.empty(m)
     xp = np.empty(m)
+    started = False
     for k in range(n):
-        if k > 0:
+        if started:
             predict(x, p, t[k] - t[k - 1], q_jerk, q_rw)
+        elif ok[k]:
+            # The filter starts at its first measured sample: coasting from an earlier one
+            # (a runway) would start it with metres of uncertainty in d and d'.
+            started = True
         if ok[k]:
             xp[:] = x
             a = measurement(x, f1[k], w[k], wd[k], r, nv, v0, h)

@@ -376,7 +376,8 @@ def test_attitude_fixes_tighten_heading(short):
 def test_navigation_stage_products(short, monkeypatch):
     """The stage writes the 40 Hz product, the innovation table and the report (filter 2
     stubbed out here: its own tests cover it, and the stage must run without it)."""
-    monkeypatch.setattr(stage, "_filter2", lambda state, pass1: (None, "skipped in test"))
+    monkeypatch.setattr(stage, "_filter2",
+                        lambda state, pass1, baseline_at=None: (None, "skipped in test"))
     st = FlightState(short.state.flight, short.state.config)
     stage.navigation_stage(st)
     nav = st.products["navigation"]

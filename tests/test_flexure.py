@@ -79,6 +79,10 @@ def test_tip_velocity_matches_truth(flight, result):
     flex = result.products["flex"]
     air, dd_true, _ = airborne_truth(flight, flex["gps_time_s"].to_numpy())
     est = flex["ddot_ms"].to_numpy()
+    # No estimate on the runway above flying speed (the wheels carry the weight there):
+    # the take-off and landing rolls above 40 m/s are a few percent of this flight.
+    assert np.isfinite(est[air]).mean() > 0.85
+    air &= np.isfinite(est)
     corr = np.corrcoef(est[air], dd_true[air])[0, 1]
     rel = np.sqrt(np.mean((est - dd_true)[air] ** 2)) / np.sqrt(np.mean(dd_true[air] ** 2))
     assert corr > 0.98 and rel < 0.10, (corr, rel)
@@ -104,7 +108,8 @@ def test_tip_displacement_follows_the_load_and_is_not_damped(flight, result):
 def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
     """Vertical wind error against the true wind with the rigid-wing lever arm, with the
     flex product and with the true flex: a fall of at least 30 %, and the estimate adds
-    under 0.02 m/s (in quadrature) to the true-flex error; horizontal errors unchanged."""
+    under a tenth of the bending's own error (in quadrature) to the true-flex error;
+    horizontal errors unchanged."""
     errs = {}
     tr = flight["truth"]
     true_flex = pd.DataFrame({"gps_time_s": tr["gps_time_s"], "ddot_ms": tr["flex_ddot_ms"]})
@@ -120,9 +125,13 @@ def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
         errs[case] = np.sqrt(np.mean(err[good] ** 2, axis=0))
         assert ((w["qc_flags"].to_numpy() & (1 << 6)) != 0).all() == (flex is None)
     assert errs["with"][2] < 0.7 * errs["without"][2], errs
-    # What the estimate adds to the true-flex error, in quadrature: under 0.02 m/s RMS, a
-    # fifth of the 0.10 m/s vertical-wind target.
-    assert errs["with"][2] ** 2 - errs["truth"][2] ** 2 < 0.02**2, errs
+    # What the estimate adds to the true-flex error, in quadrature, against what the bending
+    # does to the rigid-wing wind: under a tenth of it (the issue's 10 % on the tip
+    # velocity), and the flex-corrected vertical wind within the 0.10 m/s target.
+    added2 = errs["with"][2] ** 2 - errs["truth"][2] ** 2
+    bending2 = errs["without"][2] ** 2 - errs["truth"][2] ** 2
+    assert added2 < 0.1**2 * bending2, errs
+    assert errs["with"][2] < 0.10, errs
     assert np.all(errs["with"][:2] < errs["without"][:2] + 0.01)
 
 

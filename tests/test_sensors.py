@@ -718,7 +718,9 @@ def test_declared_aircraft():
         seed=2,
     )
     dec = declared_aircraft(cfg, set())
-    assert set(dec) == {"aircraft", "positions", "probe", "temperature", "model"}
+    assert set(dec) == {"aircraft", "positions", "probe", "temperature", "model", "clock"}
+    # the simulated triads' samples are 25 ms means, which a user reads off the data sheet
+    assert dec["clock"] == {"inertial_samples": "interval_mean"}
     assert dec["positions"]["gps1"] == [-3.6, -9.0, -0.6]
     assert dec["probe"]["a0_deg"] == pytest.approx(2.0)
     assert dec["temperature"]["recovery"] == pytest.approx(0.75)
