@@ -3,4 +3,4 @@
 Pure numpy/pandas; imports nothing from ``workers`` or ``service``.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
