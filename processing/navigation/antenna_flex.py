@@ -45,6 +45,88 @@ def wing_normal(y_m: float, dihedral_deg: float) -> np.ndarray:
     return np.array([0.0, -np.sign(y_m) * np.sin(g), -np.cos(g)])
 
 
+def _attitude_at(table, t: np.ndarray) -> np.ndarray:
+    """C_nb of a 40 Hz navigation table at times t."""
+    tn = table["gps_time_s"].to_numpy()
+    euler = np.column_stack([np.interp(t, tn, table[c].to_numpy())
+                             for c in ("roll_rad", "pitch_rad")] +
+                            [np.interp(t, tn, np.unwrap(table["heading_rad"].to_numpy()))])
+    return frames.euler_to_dcm(euler[:, 0], euler[:, 1], euler[:, 2])
+
+
+def _bending_body(d_probe: np.ndarray, pos, cfg) -> np.ndarray:
+    """The bending velocity at an antenna (body axes, m/s) from the probe's ``d'``."""
+    scale = span_shape(pos[1], cfg.wing.semi_span_m) / span_shape(cfg.probe_m[1],
+                                                                   cfg.wing.semi_span_m)
+    return (scale * d_probe)[:, None] * wing_normal(pos[1], cfg.wing.dihedral_deg)[None, :]
+
+
+#: delays searched for the boards' view of the bending (s)
+DELAYS_S = np.arange(-0.05, 0.3001, 0.005)
+#: the bending explains at least this share of the boards' fast vertical residual to be used
+MIN_EXPLAINED = 0.2
+
+
+def bending_delay(inputs: FilterInputs, table, t_f, dd_f, cfg, lag_s) -> dict:
+    """When the boards' vertical velocities hold the bending: the delay (s, GPS epoch less
+    the IMU-axis time of the bending they show) that best explains their fast residual.
+
+    The bending mode (4 Hz, aliased by the 5 Hz epochs) is the fastest thing in a board's
+    vertical velocity, so its timing there is measured directly: the boards' vertical
+    velocity less pass 1's at each antenna (lever arm included), high-passed at 0.5 Hz,
+    against the bending velocity at ``epoch - delay``, for each delay of ``DELAYS_S``. The
+    best is used when it explains ``MIN_EXPLAINED`` of the residual with a gain between 0.5
+    and 1.5; otherwise pass 1's lag is (a removal half a mode period off would add the
+    bending instead of taking it out: an undeclared 90 ms lag did so).
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    t_e = inputs.gps.t_s
+    fallback = {"used": False, "delay_s": None, "lag_s": float(np.nanmedian(lag_s))}
+    t_nav = t_e - lag_s
+    inside = (t_nav > t_f[0] + 1.0) & (t_nav < t_f[-1] - 1.0)
+    if inside.sum() < 200:
+        return {**fallback, "reason": "fewer than 200 airborne epochs"}
+    tn = table["gps_time_s"].to_numpy()
+    c_nb = _attitude_at(table, t_nav)
+    w = np.column_stack([np.interp(t_nav, tn, table[c].to_numpy())
+                         for c in ("p_rads", "q_rads", "r_rads")])
+    v_imu = np.column_stack([np.interp(t_nav, tn, table[c].to_numpy())
+                             for c in ("vn_ms", "ve_ms", "vd_ms")])
+    sos = butter(2, 0.5, btype="high", fs=5.0, output="sos")
+    resid, models = [], {tau: [] for tau in DELAYS_S}
+    for b, pos in enumerate((cfg.gps1_m, cfg.gps2_m)):
+        lever = frames.mat_vec(c_nb, np.cross(w, np.asarray(pos, float)[None, :]))
+        r = inputs.gps.vel_ned[b][:, 2] - v_imu[:, 2] - lever[:, 2]
+        good = inside & np.isfinite(r)
+        resid.append(sosfiltfilt(sos, np.where(good, r, 0.0))[good])
+        for tau in DELAYS_S:
+            dp = np.interp(t_e - tau, t_f, dd_f, left=0.0, right=0.0)
+            m = frames.mat_vec(c_nb, _bending_body(dp, pos, cfg))[:, 2]
+            models[tau].append(sosfiltfilt(sos, np.where(good, m, 0.0))[good])
+    y = np.concatenate(resid)
+    best = None
+    for tau in DELAYS_S:
+        x = np.concatenate(models[tau])
+        xx = float(x @ x)
+        if xx <= 0.0:
+            continue
+        gain = float(x @ y) / xx
+        explained = gain * float(x @ y) / float(y @ y)
+        if best is None or explained > best[1]:
+            best = (float(tau), explained, gain)
+    if best is None:
+        return {**fallback, "reason": "no bending at the boards' epochs"}
+    tau, explained, gain = best
+    out = {"delay_s": tau, "explained_fraction": explained, "gain": gain,
+           "lag_s": fallback["lag_s"]}
+    if explained < MIN_EXPLAINED or not 0.5 <= gain <= 1.5:
+        return {**out, "used": False,
+                "reason": f"the bending explains {explained:.0%} of the boards' fast vertical "
+                          f"residual at best (gain {gain:.2f}): pass 1's lag used"}
+    return {**out, "used": True}
+
+
 def _flex_on(state, nav_table):
     """The flexure filter on pass 1's navigation, or (None, reason)."""
     from processing.flexure import estimate_flex, flex_health
@@ -113,28 +195,25 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1):
         return inputs, {"applied": False, "reason": "no airborne bending estimate"}, None
     ep = pass1.epochs
     lag = np.interp(inputs.gps.t_s, ep["gps_time_s"].to_numpy(), ep["gps_lag_s"].to_numpy())
-    t_imu = inputs.gps.t_s - lag
-    d_probe = np.interp(t_imu, t_f[ok], dd[ok], left=0.0, right=0.0)
+    tf, ddf = t_f[ok], dd[ok]
+    timing = bending_delay(inputs, table, tf, ddf, cfg, lag)
+    delay = timing["delay_s"] if timing["used"] else lag
+    t_imu = inputs.gps.t_s - delay
+    d_probe = np.interp(t_imu, tf, ddf, left=0.0, right=0.0)
     # No bending on the ground (the flexure filter runs in the air only).
-    d_probe[(t_imu < t_f[ok][0]) | (t_imu > t_f[ok][-1])] = 0.0
-    tn = table["gps_time_s"].to_numpy()
-    euler = np.column_stack([np.interp(t_imu, tn, table[c].to_numpy())
-                             for c in ("roll_rad", "pitch_rad")] +
-                            [np.interp(t_imu, tn, np.unwrap(table["heading_rad"].to_numpy()))])
-    c_nb = frames.euler_to_dcm(euler[:, 0], euler[:, 1], euler[:, 2])
-    probe_shape = span_shape(cfg.probe_m[1], cfg.wing.semi_span_m)
+    d_probe[(t_imu < tf[0]) | (t_imu > tf[-1])] = 0.0
+    c_nb = _attitude_at(table, t_imu)
     gps = copy.copy(inputs.gps)
     gps.vel_ned = inputs.gps.vel_ned.copy()
     removed = []
     for b, pos in enumerate((cfg.gps1_m, cfg.gps2_m)):
-        scale = span_shape(pos[1], cfg.wing.semi_span_m) / probe_shape
-        v_body = (scale * d_probe)[:, None] * wing_normal(pos[1], cfg.wing.dihedral_deg)
-        v_ned = frames.mat_vec(c_nb, v_body)
+        v_ned = frames.mat_vec(c_nb, _bending_body(d_probe, pos, cfg))
         gps.vel_ned[b] -= v_ned
         removed.append(float(np.sqrt(np.nanmean(v_ned[:, 2] ** 2))))
     out = copy.copy(inputs)
     out.gps = gps
-    rep = {"applied": True, "shape_ratio_antenna_to_probe":
+    probe_shape = span_shape(cfg.probe_m[1], cfg.wing.semi_span_m)
+    rep = {"applied": True, "timing": timing, "shape_ratio_antenna_to_probe":
            [span_shape(p[1], cfg.wing.semi_span_m) / probe_shape for p in (cfg.gps1_m,
                                                                              cfg.gps2_m)],
            "vertical_velocity_removed_rms_ms": removed,
