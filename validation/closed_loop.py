@@ -243,37 +243,88 @@ def added_by_hand(effect: str, value: float, folder: Path) -> dict:
     return chain.run(cand.add(cfg, estimate)).true_error or {}
 
 
+CLEAN_OFF = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
+             "probe_lever_arm": 0.0, "gps_lag": 0.0}
+CLEAN_LEFT_OUT = ["probe_alpha_offset", "probe_beta_offset", "probe_lever_arm",
+                  "adp_time_offset"]
+
+
 def clean_alarms(seeds: list[int]) -> tuple[int, int]:
     """Iterations added on flights whose left-out effects are absent from the data.
 
     Left out: the flow-angle offsets, the probe lever-arm error and the ADP time offset (at
-    zero: the nominal values declared are right); the GPS lag is zero in the data.
+    zero: the nominal values declared are right); the GPS lag is zero in the data (so
+    absent from ``[model]`` and a candidate too).
     """
-    off = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
-           "probe_lever_arm": 0.0, "gps_lag": 0.0}
     alarms = 0
     for seed in seeds:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
-            simulate("short", seed, tmp, off, ["probe_alpha_offset", "probe_beta_offset",
-                                               "probe_lever_arm", "adp_time_offset"],
-                     **MISMATCH)
+            simulate("short", seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
             override_model(tmp / "aircraft.toml")
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             alarms += bool(doc["iterations"])
             tested = sorted(doc["tested"][0] if doc["tested"] else [],
                             key=lambda r: r["p_value"])
             smallest = ", ".join(f"{t['effect']} {t['p_value']:.2g}" for t in tested[:3])
+            lag = next((t for t in tested if t["effect"] == "gps_lag"), None)
+            lag_txt = (f"; gps_lag {lag['parameters']['ms']:+.2f} +- "
+                       f"{lag['uncertainty']['ms']:.2f} ms, p {lag['p_value']:.2g}, beyond "
+                       f"2 ms p {lag['beyond_negligible_p']:.2g}") if lag else ""
             print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
-                  f"smallest p: {smallest}", flush=True)
+                  f"smallest p: {smallest}{lag_txt}", flush=True)
     return alarms, len(seeds)
 
 
-def rate_ci(k: int, n: int) -> str:
-    """``k/n = rate [low, high]`` with the exact 95 % interval."""
+def lag_wind_change(seeds: list[int], lags_ms=(1.0, 2.0, 5.0)) -> list[dict]:
+    """What a GPS lag does to the wind: RMS change of the horizontal (vector) and vertical
+    wind per ms of a known lag applied in filter 1, on clean short flights.
+
+    The negligible size of ``gps_lag`` in the catalogue rests on this: a lag smaller than
+    it changes the wind by less than 0.01 m/s.
+    """
+    from processing.diagnostics.catalogue import catalogue
+    from processing.diagnostics.flight_chain import FlightChain
+    from processing.diagnostics.run import find_truth
+
+    print("\n| seed | lag ms | horizontal wind change mm/s per ms | vertical | "
+          "lag giving 0.01 m/s (ms, worse component) |")
+    print("|---|---|---|---|---|")
+    rows = []
+    for seed in seeds:
+        with tempfile.TemporaryDirectory(prefix="flightmet-lagwind-") as tmp:
+            tmp = Path(tmp)
+            simulate("short", seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
+            cfg = load_aircraft(tmp / "aircraft.toml")
+            flight = ingest(tmp / "drive", bus_path=cfg.dbc,
+                            min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+            chain = FlightChain(flight, find_truth(tmp / "drive", flight.flight_id, None))
+            cand = next(c for c in catalogue(cfg) if c.name == "gps_lag")
+            w0 = chain.run(cfg).extra["state"].products["wind"]
+            good = (w0["qc_flags"].to_numpy() & 0b111111) == 0
+            for lag in lags_ms:
+                w1 = chain.run(cand.nudge(cfg, {"ms": lag})).extra["state"].products["wind"]
+                d = {c: (w1[c].to_numpy() - w0[c].to_numpy())[good] for c in
+                     ("u_ms", "v_ms", "w_ms")}
+                h = float(np.sqrt(np.nanmean(d["u_ms"] ** 2 + d["v_ms"] ** 2))) / lag
+                v = float(np.sqrt(np.nanmean(d["w_ms"] ** 2))) / lag
+                rows.append({"seed": seed, "lag_ms": lag, "h_per_ms": h, "w_per_ms": v})
+                print(f"| {seed} | {lag:g} | {1e3 * h:.2f} | {1e3 * v:.2f} | "
+                      f"{0.01 / max(h, v):.1f} |", flush=True)
+    for lag in lags_ms:
+        per = [max(r["h_per_ms"], r["w_per_ms"]) for r in rows if r["lag_ms"] == lag]
+        print(f"known lag {lag:g} ms: wind change per ms (worse component) median "
+              f"{1e3 * np.median(per):.2f} mm/s, largest {1e3 * max(per):.2f} mm/s; the lag "
+              f"that changes the wind by 0.01 m/s: {0.01 / np.median(per):.1f} ms (median "
+              f"flight), {0.01 / max(per):.1f} ms (steepest)", flush=True)
+    return rows
+
+
+def rate_ci(k: int, n: int, method: str = "exact") -> str:
+    """``k/n = rate [low, high]`` with the 95 % interval (exact: Clopper-Pearson)."""
     if n == 0:
         return "-"
-    ci = binomtest(k, n).proportion_ci(0.95, method="exact")
+    ci = binomtest(k, n).proportion_ci(0.95, method=method)
     return f"{k}/{n} = {k / n:.2f} [{ci.low:.2f}, {ci.high:.2f}]"
 
 
@@ -406,6 +457,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--effects", default=",".join(CASES))
     ap.add_argument("--clean", type=int, default=50, help="clean flights for the false alarms")
+    ap.add_argument("--clean-start", type=int, default=400,
+                    help="first seed of the clean flights (300-319 were used to tune)")
     ap.add_argument("--independent", type=Path, nargs="*", default=[],
                     help="folders of independent flights (drive/, aircraft.toml, truth.parquet)")
     ap.add_argument("--nominal", action="store_true",
@@ -414,10 +467,16 @@ def main() -> None:
                     help="NAME=true|false forced in every configuration")
     ap.add_argument("--json", help="also write the rows here")
     ap.add_argument("--scenario", help="fly every case in this scenario instead")
+    ap.add_argument("--lag-wind", type=int, default=0, metavar="N",
+                    help="print the wind change per ms of GPS lag on N clean short flights "
+                         "(the basis of gps_lag's negligible size) and stop")
     ap.add_argument("--pairs", type=int, default=1,
                     help="seeds per pair of undeclared effects (0: none)")
     args = ap.parse_args()
     MISMATCH["mismatch"] = not args.nominal
+    if args.lag_wind:
+        lag_wind_change(list(range(300, 300 + args.lag_wind)))
+        return
     print(f"simulated flights: {'nominal processes' if args.nominal else 'mismatch variants'}")
     for m in args.model:
         name, _, value = m.partition("=")
@@ -450,9 +509,11 @@ def main() -> None:
     if args.pairs:
         rows += print_pairs(args.pairs)
     if args.clean:
-        alarms, n = clean_alarms(list(range(300, 300 + args.clean)))
-        print(f"\nfalse alarms on clean flights at alpha = 0.01 per iteration: "
-              f"{rate_ci(alarms, n)}", flush=True)
+        seeds = list(range(args.clean_start, args.clean_start + args.clean))
+        alarms, n = clean_alarms(seeds)
+        print(f"\nfalse alarms on {n} clean short flights (seeds {seeds[0]}-{seeds[-1]}) at "
+              f"alpha = 0.01 per iteration: {rate_ci(alarms, n)} (Clopper-Pearson 95 %), "
+              f"Wilson [{rate_ci(alarms, n, 'wilson').split('[')[1]}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
 

@@ -147,7 +147,11 @@ def _reference_catalogue() -> list[Candidate]:
                   _set_model("gps_lag", lambda v: {"ms": v["ms"]}),
                   lambda cfg, est: _switch("gps_lag")(cfg), _in_model("gps_lag"),
                   model_estimate=lambda e: {"ms": e["mean"]} if isinstance(e, dict) else
-                  {"ms": e}, bounds={"ms": 300.0}),
+                  {"ms": e}, bounds={"ms": 300.0},
+                  # a known lag moves the wind by ~3 mm/s per ms (5 at most where the chain
+                  # responds linearly; python -m validation.closed_loop --lag-wind): 2 ms
+                  # changes it by < 0.01 m/s
+                  negligible={"ms": 2.0}),
         Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams,
                   "velocity innovation ~ w x r_antenna in turns",
                   lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),
