@@ -3,6 +3,7 @@
     python -m benchmarks.diagnose                      # 'long' (4 h), seed 7, two undeclared
     python -m benchmarks.diagnose --drive DIR          # an existing simulation folder
     python -m benchmarks.diagnose --scenario calibration --limit-minutes 30
+    python -m benchmarks.diagnose --scenario short --workers 2 --compare-serial
 
 By default the flight carries two undeclared effects (``--effect NAME=VALUE``, repeatable;
 each is left out of aircraft.toml). The simulation runs in a child process, so the peak
@@ -10,7 +11,9 @@ resident set size printed is that of ingest and the loop alone. Printed: wall an
 (CPU: this process, user + system, which a busy machine does not inflate), chain runs,
 executions and seconds per stage (a cached stage costs nothing and is not counted), peak
 RSS, what the loop found. ``--limit-minutes`` stops the loop when the time is up and prints
-the figures so far, marked as partial.
+the figures so far, marked as partial. ``--workers N`` probes the candidates of each
+iteration in N processes (CPU then includes the workers'); ``--compare-serial`` runs the
+loop a second time serially on the same flight and says whether the diagnosis is the same.
 """
 
 from __future__ import annotations
@@ -33,8 +36,10 @@ def _peak_rss_mb() -> float:
 
 
 def _cpu_s() -> float:
+    """CPU seconds of this process and of its waited-for children (the probe workers)."""
     r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime + c.ru_utime + c.ru_stime
 
 
 def _simulate(scenario: str, seed: int, out: Path, effects: dict) -> float:
@@ -74,6 +79,10 @@ def main(argv=None) -> int:
     ap.add_argument("--probe-window-minutes", type=float, default=None,
                     help="probe on a window of this length (0: the whole flight; default: "
                          "processing.diagnostics.flight_chain.PROBE_WINDOW_S)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes probing the candidates of an iteration (default 1)")
+    ap.add_argument("--compare-serial", action="store_true",
+                    help="rerun the loop serially and compare the diagnoses")
     args = ap.parse_args(argv)
     effects = _effects(args.effect or ["gps_lag=90", "probe_alpha_offset=0.5"])
 
@@ -115,13 +124,14 @@ def main(argv=None) -> int:
         doc, partial = None, ""
         try:
             doc = diagnose_flight(flight, cfg, truth, folder / "diagnosis" / flight.flight_id,
-                                  chain=chain)
+                                  chain=chain, workers=args.workers)
         except TimeUp as exc:
             partial = f" PARTIAL ({exc})"
         wall, cpu = time.perf_counter() - start, _cpu_s() - cpu0
         probe_runs = chain.probe_runs
         print(f"diagnose{partial}: {wall:.1f} s wall, {cpu:.1f} s CPU "
-              f"({os.cpu_count()} cores on the machine, one used); {chain.runs} chain runs "
+              f"({os.cpu_count()} cores on the machine, {args.workers} probe worker(s)); "
+              f"{chain.runs} chain runs "
               f"on the whole flight, {probe_runs} on the probe window; "
               f"peak RSS {_peak_rss_mb():.0f} MB")
         executions, seconds = chain.executions()
@@ -138,7 +148,31 @@ def main(argv=None) -> int:
                   f"unexplained {[u['stream'] for u in doc['unexplained']]}")
             print(f"  target: <= 300 s on one core: "
                   f"{'met' if cpu <= 300 else 'NOT met'} ({cpu:.0f} s CPU)")
+        if args.compare_serial and doc is not None:
+            FlightChain.run = inner
+            t1, c1 = time.perf_counter(), _cpu_s()
+            serial = diagnose_flight(flight, cfg, truth, folder / "serial" / flight.flight_id,
+                                     chain=FlightChain(flight, truth, **window), workers=1)
+            print(f"serial rerun: {time.perf_counter() - t1:.1f} s wall, "
+                  f"{_cpu_s() - c1:.1f} s CPU; diagnosis the same as with "
+                  f"{args.workers} worker(s): {_same(doc, serial)}")
     return 0
+
+
+def _same(a: dict, b: dict) -> str:
+    """'yes', or what differs: effects, estimates, statistics, tests and true errors."""
+    import json
+
+    keys = ("iterations", "tested", "final_estimates", "unexplained", "final_model")
+
+    def text(d):
+        return json.dumps({k: d.get(k) for k in keys}, sort_keys=True, default=str)
+
+    if text(a) == text(b):
+        return "yes (iterations, tests, estimates, unexplained: identical)"
+    diff = [k for k in keys if json.dumps(a.get(k), sort_keys=True, default=str)
+            != json.dumps(b.get(k), sort_keys=True, default=str)]
+    return f"NO (differs in {', '.join(diff)})"
 
 
 if __name__ == "__main__":

@@ -151,7 +151,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     after = its[-1]["after"].get("true_error", {}) if its else {}
     if not its:
         after = by_hand
-    return {"effect": effect, "value": value, "seed": seed,
+    return {"effect": effect, "value": value, "seed": seed, "scenario": scenario,
             # what the loop left: the starting model's errors when it added nothing
             "after_loop": after if its else before,
             "found": [it["effect"] for it in its],
@@ -219,6 +219,13 @@ def print_pairs(seeds: int) -> list[dict]:
                   f" | {'yes' if both else 'NO'} | {est} | {r['confounded'] or '-'} | "
                   + " | ".join(f"{_fmt(b.get(m))} -> {_fmt(a.get(m))}" for m in ERRORS[:3])
                   + " |", flush=True)
+    both = sum({p[0][0], p[1][0]} <= set(r["found"]) for p, r in
+               zip([p for p in PAIRS for _ in range(seeds)], rows, strict=True))
+    first_two = sum({p[0][0], p[1][0]} == set(r["found"][:2]) for p, r in
+                    zip([p for p in PAIRS for _ in range(seeds)], rows, strict=True))
+    print(f"\nboth effects found: {rate_ci(both, len(rows))}; both as the first two "
+          f"added: {rate_ci(first_two, len(rows))} ({len(PAIRS)} pairs x {seeds} seed(s), "
+          f"seeds 200-{199 + seeds}; exact 95 % intervals)", flush=True)
     return rows
 
 
@@ -330,9 +337,9 @@ def rate_ci(k: int, n: int, method: str = "exact") -> str:
 
 def print_summary(rows: list[dict]) -> None:
     """One line per effect and magnitude (see the module docstring)."""
-    print("\n| effect | magnitude | detected (95 % interval) | found first | estimate error "
-          "mean | RMS | wind h before -> after the loop | wind w | temperature |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| effect | magnitude | scenario | detected (95 % interval) | found first | "
+          "estimate error mean | RMS | wind h before -> after the loop | wind w | temperature |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     groups: dict = {}
     for r in rows:
         if "effect" in r:
@@ -355,7 +362,9 @@ def print_summary(rows: list[dict]) -> None:
 
         te = " | ".join(f"{mean_of('before', m)} -> {mean_of('after_loop', m)}"
                         for m in ERRORS[:3])
-        print(f"| {effect} | {value:g} | {rate_ci(det, n)} | {rate_ci(first, n)} | {mean_err} "
+        scen = ", ".join(sorted({r.get("scenario", "?") for r in rs}))
+        print(f"| {effect} | {value:g} | {scen} | {rate_ci(det, n)} | {rate_ci(first, n)} | "
+              f"{mean_err} "
               f"| {rms_err} | {te} |", flush=True)
 
 
@@ -466,6 +475,8 @@ def main() -> None:
     ap.add_argument("--model", action="append", default=[],
                     help="NAME=true|false forced in every configuration")
     ap.add_argument("--json", help="also write the rows here")
+    ap.add_argument("--summarise", nargs="+", type=Path, metavar="JSON",
+                    help="print the per-effect summary of rows written by --json and stop")
     ap.add_argument("--scenario", help="fly every case in this scenario instead")
     ap.add_argument("--lag-wind", type=int, default=0, metavar="N",
                     help="print the wind change per ms of GPS lag on N clean short flights "
@@ -473,6 +484,9 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=1,
                     help="seeds per pair of undeclared effects (0: none)")
     args = ap.parse_args()
+    if args.summarise:
+        print_summary([r for f in args.summarise for r in json.loads(f.read_text())])
+        return
     MISMATCH["mismatch"] = not args.nominal
     if args.lag_wind:
         lag_wind_change(list(range(300, 300 + args.lag_wind)))
@@ -484,9 +498,9 @@ def main() -> None:
     if MODEL_OVERRIDE:
         print(f"every configuration with [model] {MODEL_OVERRIDE}")
     rows = []
-    print("| effect | magnitude | seed | found (in order) | first? | estimate | truth | "
+    print("| effect | magnitude | scenario | seed | found (in order) | first? | estimate | truth | "
           "parameter error | wind h rms before -> after | wind w rms | temperature rms | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for effect in [e for e in args.effects.split(",") if e and e != "none"]:
         scenario, values, _ = CASES[effect]
         scenario = args.scenario or scenario
@@ -496,7 +510,7 @@ def main() -> None:
                 rows.append(r)
                 b, a = r["before"], r["after"]
                 found = ", ".join(r["found"]) or "none (after: added by hand)"
-                print(f"| {effect} | {value:g} | {seed} | {found} | "
+                print(f"| {effect} | {value:g} | {scenario} | {seed} | {found} | "
                       f"{'yes' if r['first_ok'] else 'NO'} | {_fmt(r['estimate'])} | "
                       f"{_fmt(r['truth'])} | {parameter_error(r)} | {_fmt(b.get(ERRORS[0]))} -> "
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "

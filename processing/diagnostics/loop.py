@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import multiprocessing
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -173,6 +174,54 @@ def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
     res = score_test(cand.name, names, sens)
     res.by_stream = by_stream(cand.name, names, sens)
     return res, sens
+
+
+#: what forked probe workers read: (chain, config, base run, candidates); set in the parent
+#: just before the pool forks, so nothing of it is pickled
+_FORKED: tuple | None = None
+
+
+def _probe_forked(k: int):
+    """One candidate's probe in a forked worker, with the chain runs it cost."""
+    chain, config, base, pending = _FORKED
+    runs0 = getattr(chain, "runs", 0)
+    stage_runs0 = dict(getattr(chain, "stage_runs", {}))
+    seconds0 = dict(getattr(chain, "stage_seconds", {}))
+    res, sens = probe(chain, config, base, pending[k])
+    cost = None
+    if hasattr(chain, "stage_runs"):
+        cost = (chain.runs - runs0,
+                {n: v - stage_runs0.get(n, 0) for n, v in chain.stage_runs.items()},
+                {n: v - seconds0.get(n, 0.0) for n, v in chain.stage_seconds.items()})
+    return res, sens, cost
+
+
+def probe_all(chain: Chain, config: Any, base: ChainRun, pending: list[Candidate],
+              workers: int = 1) -> list[tuple]:
+    """``probe`` of every pending candidate: (candidate, result, sensitivity) in order.
+
+    With ``workers`` > 1 the candidates are probed in a pool of forked processes (each
+    starts from the parent's chain, its stage cache included, and the results are the
+    same as serial ones); the chain runs and stage executions they cost are added to the
+    parent chain's counters. Where fork is not available the probes run serially.
+    """
+    global _FORKED
+    n = min(int(workers), len(pending))
+    if n <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return [(c, *probe(chain, config, base, c)) for c in pending]
+    _FORKED = (chain, config, base, pending)
+    try:
+        with multiprocessing.get_context("fork").Pool(n) as pool:
+            out = pool.map(_probe_forked, range(len(pending)), chunksize=1)
+    finally:
+        _FORKED = None
+    for _, _, cost in out:
+        if cost is not None:
+            chain.runs += cost[0]
+            chain.stage_runs.update(cost[1])
+            for name, sec in cost[2].items():
+                chain.stage_seconds[name] += sec
+    return [(c, res, sens) for c, (res, sens, _) in zip(pending, out, strict=True)]
 
 
 def _rss(run: ChainRun, streams: list[str]) -> float:
@@ -331,11 +380,12 @@ def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[
 
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
                 min_explained: float = 0.001, max_iterations: int = 6,
-                on_iteration=None, runs: dict | None = None) -> dict:
+                on_iteration=None, runs: dict | None = None, workers: int = 1) -> dict:
     """Run the loop (see module docstring); returns the diagnosis document.
 
     ``on_iteration(iteration, run_before, run_after)`` is called after each addition (for
-    figures); ``runs``, if given, receives the first and last ChainRun ("initial", "final").
+    figures); ``runs``, if given, receives the first and last ChainRun ("initial", "final");
+    ``workers`` > 1 probes the candidates of an iteration in parallel (:func:`probe_all`).
     """
     run = chain.run(config)
     initial_run = run
@@ -352,8 +402,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             break
         results: list[tuple[Candidate, ScoreResult, Any]] = []
         pbase = run if pchain is chain else pchain.run(config)
-        for cand in pending:
-            res, sens = probe(pchain, config, pbase, cand)
+        for cand, res, sens in probe_all(pchain, config, pbase, pending, workers):
             if res is not None:
                 results.append((cand, res, sens))
         threshold = alpha / max(len(pending), 1)

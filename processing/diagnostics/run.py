@@ -253,11 +253,12 @@ def radiosonde_before_after(chain, config: AircraftConfig, final_model: dict | N
 
 def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
                     folder: Path, alpha: float = 0.01, candidates=None, chain=None,
-                    soundings: list | None = None) -> dict:
+                    soundings: list | None = None, workers: int = 1) -> dict:
     """The loop on one flight; writes diagnosis.json, report.html and figures.
 
     With ``soundings`` the document also holds the radiosonde comparison before and after
-    (``radiosonde``; see :func:`radiosonde_before_after`)."""
+    (``radiosonde``; see :func:`radiosonde_before_after`); ``workers`` > 1 probes the
+    candidates in that many processes (same results)."""
     chain = chain or FlightChain(flight, truth)
     folder.mkdir(parents=True, exist_ok=True)
     figures = []
@@ -268,7 +269,7 @@ def diagnose_flight(flight, config: AircraftConfig, truth: pd.DataFrame | None,
 
     runs: dict = {}
     doc = closed_loop(chain, config, candidates or catalogue(config),
-                      alpha=alpha, on_iteration=draw, runs=runs)
+                      alpha=alpha, on_iteration=draw, runs=runs, workers=workers)
     if soundings:
         doc["radiosonde"] = radiosonde_before_after(chain, config, doc.get("final_model"),
                                                     soundings)
@@ -312,8 +313,10 @@ def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0
 
 
 def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
-             alpha: float = 0.01, soundings: list | None = None) -> list[dict]:
-    """Run the loop on every flight of an input (see module docstring)."""
+             alpha: float = 0.01, soundings: list | None = None, workers: int = 1
+             ) -> list[dict]:
+    """Run the loop on every flight of an input (see module docstring); ``workers``:
+    processes that probe the candidates of an iteration (1: serial)."""
     cfg = (reference_aircraft() if aircraft is None else
            aircraft if isinstance(aircraft, AircraftConfig) else load_aircraft(aircraft))
     result = ingest(input_paths, bus_path=cfg.dbc, min_latency_s=cfg.gps_min_latency_ms / 1e3)
@@ -322,5 +325,5 @@ def diagnose(input_paths, report_dir: str | Path, aircraft=None, truth_dir=None,
         truth = find_truth(input_paths, flight.flight_id, truth_dir)
         log.info("diagnosing", extra={"flight": flight.flight_id, "truth": truth is not None})
         docs.append(diagnose_flight(flight, cfg, truth, Path(report_dir) / flight.flight_id,
-                                    alpha, soundings=soundings))
+                                    alpha, soundings=soundings, workers=workers))
     return docs
