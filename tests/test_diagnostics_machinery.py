@@ -147,6 +147,20 @@ def test_loop_finds_two_effects_in_order():
     assert est["scale"]["ppt"] == pytest.approx(20.0, abs=4 * unc["scale"]["ppt"] + 0.5)
 
 
+def test_parallel_probes_give_the_serial_diagnosis():
+    """Candidates probed in two forked workers: the same iterations, tests and estimates
+    as probed one after the other."""
+    import json
+
+    docs = [closed_loop(ToyChain(toy_data(5, 0.08, 0.02)), ToyConfig(), toy_catalogue(),
+                        alpha=0.01, workers=w) for w in (1, 2)]
+    keys = ("iterations", "tested", "final_estimates", "unexplained")
+    assert [d["effect"] for d in docs[1]["iterations"]] == \
+        [d["effect"] for d in docs[0]["iterations"]] != []
+    assert json.dumps({k: docs[1][k] for k in keys}, sort_keys=True, default=str) == \
+        json.dumps({k: docs[0][k] for k in keys}, sort_keys=True, default=str)
+
+
 def test_false_alarm_rate_on_clean_data_stays_within_alpha():
     """Clean toy flights over 30 seeds at alpha = 0.05: at most 5 false alarms (the
     binomial 99.5 % bound for 30 trials at p = 0.05 is 5)."""
