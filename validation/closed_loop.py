@@ -276,8 +276,14 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int]:
             smallest = ", ".join(f"{t['effect']} {t['p_value']:.2g}" for t in tested[:3])
             lag = next((t for t in tested if t["effect"] == "gps_lag"), None)
             lag_txt = (f"; gps_lag {lag['parameters']['ms']:+.2f} +- "
-                       f"{lag['uncertainty']['ms']:.2f} ms, p {lag['p_value']:.2g}, beyond "
-                       f"2 ms p {lag['beyond_negligible_p']:.2g}") if lag else ""
+                       f"{lag['uncertainty']['ms']:.2f} ms, p {lag['p_value']:.2g}")\
+                if lag else ""
+            small = "".join(f"; {n['effect']} significant but within its negligible size "
+                            f"{n['negligible']} (beyond it: p {n['beyond_negligible_p']:.2g})"
+                            for n in doc.get("negligible", []))
+            lag_txt += small + ("; nothing tested: " + ", ".join(sorted(
+                {d["stream"] for d in doc.get("degraded", [])})) + " degraded"
+                if not tested else "")
             print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
                   f"smallest p: {smallest}{lag_txt}", flush=True)
     return alarms, len(seeds)

@@ -151,7 +151,8 @@ def _reference_catalogue() -> list[Candidate]:
                   # a known lag moves the wind by ~3 mm/s per ms (5 at most where the chain
                   # responds linearly; python -m validation.closed_loop --lag-wind): 2 ms
                   # changes it by < 0.01 m/s
-                  negligible={"ms": 2.0}),
+                  negligible={"ms": 2.0},
+                  model_spread=lambda e: {"ms": e["std"]} if isinstance(e, dict) else {}),
         Candidate("antenna_lever_arm", ["dx_m"], [0.1], nav_streams,
                   "velocity innovation ~ w x r_antenna in turns",
                   lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),

@@ -13,8 +13,8 @@ Per iteration:
 2. each is scored (:mod:`processing.diagnostics.score`); a candidate is significant when its
    LM p-value is below ``alpha / (number of candidates)`` (Bonferroni: the chance of any false
    alarm in an iteration stays under ``alpha``), it explains at least ``min_explained`` of
-   the residual power, and, where the effect has a negligible size, its estimate exceeds
-   that size at the same level;
+   the residual power, and, where the effect has a negligible size, its refined estimate
+   (step 3) exceeds that size at the same level;
 3. the significant candidate that explains most is added with its estimate, the chain is
    rerun, and the before/after figures are recorded; values added in earlier iterations
    (calibrations, positions, delays) are refined again with the new effect in the model,
@@ -96,6 +96,9 @@ class Candidate:
     #: noise: the loop asks whether the effect exceeds it, not merely whether it is non-zero
     #: (a stream precise enough makes any tiny imperfection significant)
     negligible: dict = field(default_factory=dict)
+    #: (model estimates dict) -> spread per parameter of the model's own estimate over the
+    #: flight, for the negligible-size test of an effect added as a state
+    model_spread: Any = None
     #: True when ``add`` puts the estimated value in the model (a calibration, a position,
     #: a known delay) rather than a state the model estimates itself: such values are
     #: re-estimated when a later effect joins, because confounded parameters shift
@@ -122,6 +125,20 @@ class Candidate:
             if np.isfinite(est) and np.isfinite(sd) and sd > 0:
                 ps.append(float(stats.norm.sf((abs(est) - size) / sd)))
         return min(ps) if ps else 1.0
+
+    def beyond_negligible_p(self, res: ScoreResult, in_model=None) -> float:
+        """``margin_p_value`` of the refined estimate; for an effect added as a state whose
+        model reports its own estimate (``in_model``), also of that estimate with its spread
+        over the flight, the smaller of the two doubled (Bonferroni over the two): the
+        Gauss-Newton step about zero falls short of a large lag whose epochs the filter
+        gates, while the state, once in the model, estimates it whole."""
+        p = self.margin_p_value(res)
+        if not self.negligible or in_model is None or self.model_estimate is None \
+                or self.model_spread is None:
+            return p
+        est, spread = self.model_estimate(in_model), self.model_spread(in_model)
+        model = ScoreResult(self.name, est, spread, 0.0, 0, 1.0, 0.0, 0.0, 0, [])
+        return min(1.0, 2.0 * min(p, self.margin_p_value(model)))
 
     def names(self) -> list[str]:
         return (["on"] if self.prepare else []) + list(self.parameters)
@@ -395,7 +412,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     start = config
     history: list = []  # (candidate, estimate) in the order added
     added_results: list = []
-    iterations, tested_log, rejected, refused = [], [], [], []
+    iterations, tested_log, rejected, refused, negligible = [], [], [], [], []
     for it in range(max_iterations):
         pending = [c for c in catalogue if not c.in_model(config)]
         if not pending:
@@ -416,9 +433,12 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                             "by_stream": r.by_stream,
                             "disagreement": disagreement(r.by_stream)}
                            for c, r, _ in ranked])
+        # The negligible size is tested on the refined estimate (below): the first
+        # Gauss-Newton step, taken at zero, can fall far short of a large effect (a 70 ms
+        # GPS lag whose epochs the filter gates came out at 6 +- 2 ms).
         significant = [(c, r, s) for c, r, s in ranked
                        if r.p_value < threshold and r.explained_fraction >= min_explained
-                       and c.plausible(r.parameters) and c.margin_p_value(r) < threshold]
+                       and c.plausible(r.parameters)]
         log.info("diagnosis iteration", extra={
             "iteration": it, "candidates": len(results),
             "significant": [c.name for c, _, _ in significant]})
@@ -434,6 +454,16 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                 # itself degraded: what the effect would give is not there, so not added.
                 refused.append({"effect": cand.name, "parameters": dict(res.parameters),
                                 "p_value": res.p_value, "degraded": broke})
+                pchain.run(config, changed=cand.name)
+                continue
+            beyond = cand.beyond_negligible_p(
+                res, new_run.extra.get("estimates", {}).get(cand.name))
+            if beyond >= threshold:
+                # Significant, but not beyond the size that would change the products.
+                negligible.append({"effect": cand.name, "parameters": dict(res.parameters),
+                                   "uncertainty": dict(res.uncertainty),
+                                   "p_value": res.p_value, "negligible": cand.negligible,
+                                   "beyond_negligible_p": beyond})
                 pchain.run(config, changed=cand.name)
                 continue
             at_bound = any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
@@ -527,6 +557,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                      f"the model this stage is degraded: not added"}
             for r in refused for k, v in r["degraded"].items()],
         "initial": initial,
+        # significant, but refined to within the effect's negligible size: not added
+        "negligible": negligible,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at
         "final_estimates": {c.name: est for c, est in history},
