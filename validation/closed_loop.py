@@ -1,7 +1,9 @@
 """The closed loop over the effect catalogue and seeds, and its false-alarm rate.
 
     python -m validation.closed_loop [--seeds 5] [--effects gps_lag,...] [--clean 50]
-                                     [--pairs 1] [--scenario calibration]
+                                     [--clean-start 400] [--pairs 1] [--scenario calibration]
+                                     [--json rows.json] [--summarise rows.json ...]
+                                     [--lag-wind 12]
                                      [--independent ../shared/data/independent/indep101 ...]
                                      [--model wing_flex=false]
 
@@ -11,7 +13,9 @@ estimate against the truth, and the true errors before and after. Then the false
 rate on clean flights whose configuration leaves out effects that are absent from the data.
 Every case flies the 27-minute ``calibration`` scenario (legs, sideslips, orbits at three
 banks, speed changes: the manoeuvres that separate the effects); ``--scenario short`` flies
-the 5-minute flight instead. ``--pairs`` leaves two effects out of one flight.
+the 5-minute flight instead (it lacks the sideslip pairs that make a beta offset visible,
+the calibration legs of the housing lag and the speed changes of the recovery factor).
+``--pairs`` leaves two effects out of one flight.
 
 After the per-seed rows, one line per effect and magnitude: detection rate (named in any
 iteration) with its exact (Clopper-Pearson) 95 % interval, the rate of being named first,
