@@ -518,6 +518,8 @@ def main() -> None:
             for seed in range(100 + 10 * k, 100 + 10 * k + args.seeds):
                 r = run_case(effect, value, seed, scenario)
                 rows.append(r)
+                if args.json:  # as it goes: a long grid stopped early keeps its rows
+                    Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
                 b, a = r["before"], r["after"]
                 found = ", ".join(r["found"]) or "none (after: added by hand)"
                 print(f"| {effect} | {value:g} | {scenario} | {seed} | {found} | "
