@@ -57,11 +57,32 @@ class UploadOut(BaseModel):
     contents: dict[str, Any] = Field(description="what the upload holds, as classified")
 
 
+class ChildJobOut(BaseModel):
+    job_id: str
+    flight_id: str | None
+    state: Literal["queued", "running", "succeeded", "failed"]
+    progress: float = Field(ge=0.0, le=1.0)
+    stage: str | None
+    attempts: int
+    worker: str | None = Field(description="the worker process running (or that ran) it: "
+                                           "host:pid:attempt")
+    warnings: list[str]
+    error: dict[str, Any] | None
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+
+
 class JobOut(BaseModel):
     job_id: str
     dump_id: str
     kind: str
-    state: Literal["queued", "running", "succeeded", "failed"]
+    state: Literal["queued", "running", "waiting", "succeeded", "failed"] = Field(
+        description="waiting: the dump is ingested and its flights' jobs (children) run")
+    parent_id: str | None = Field(None, description="a flight's job: its dump's job")
+    flight_id: str | None = Field(None, description="a flight's job: its flight")
+    children: list[ChildJobOut] = Field(
+        default_factory=list, description="a dump's job: one job per flight, each a task "
+                                          "of its own on any worker")
     progress: float = Field(ge=0.0, le=1.0)
     stage: str | None
     stages: dict[str, Any] = Field(
@@ -210,7 +231,8 @@ class CatalogCollector:
         self.settings = settings
 
     def collect(self):
-        g = GaugeMetricFamily("flightmet_jobs", "jobs in the catalog by state", labels=["state"])
+        g = GaugeMetricFamily("flightmet_jobs", "jobs in the catalog by state (dumps' and "
+                              "flights' jobs)", labels=["state"])
         try:
             with session_scope(self.settings.catalog) as s:
                 counts = dict(s.execute(select(Job.state, func.count()).group_by(Job.state))
@@ -221,11 +243,12 @@ class CatalogCollector:
             g.add_metric([state], counts.get(state, 0))
         yield g
         w = GaugeMetricFamily("flightmet_jobs_with_warnings",
-                              "succeeded jobs whose flights have a degraded stage or a warning")
+                              "succeeded dumps' jobs whose flights have a degraded stage or a "
+                              "warning")
         try:
             with session_scope(self.settings.catalog) as s:
                 n = sum(1 for ws in s.scalars(select(Job.warnings).where(
-                    Job.state == "succeeded")) if ws)
+                    Job.state == "succeeded", Job.parent_id.is_(None))) if ws)
         except OperationalError:
             n = 0
         w.add_metric([], n)
@@ -362,7 +385,8 @@ def _router(ctx: app_logic.Context) -> APIRouter:
 
     @r.get("/jobs", response_model=JobsOut, tags=["jobs"],
            responses=error_doc(*AUTH_ERRORS, 422))
-    def jobs(_t: Reader, state: Literal["queued", "running", "succeeded", "failed"] | None = None,
+    def jobs(_t: Reader, state: Literal["queued", "running", "waiting", "succeeded",
+                                        "failed"] | None = None,
              dump_id: str | None = None, limit: Limit = 100, offset: Offset = 0):
         """Jobs, newest first, one page of them."""
         return app_logic.list_jobs(ctx, state, dump_id, limit, offset)

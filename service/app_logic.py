@@ -202,7 +202,7 @@ def ensure_job(ctx: Context, dump_id: str, kind: str, force: bool = False,
         existing = s.scalar(select(Job).where(Job.job_key == key))
         if force:
             key = f"{key}:forced:{new_id}"
-        elif existing is not None and renew and existing.state not in ("queued", "running"):
+        elif existing is not None and renew and existing.state in ("succeeded", "failed"):
             key = f"{key}:after:{existing.id}"
         elif existing is not None:
             return existing.id, False
@@ -241,9 +241,16 @@ def send_job(ctx: Context, job_id: str) -> None:
         job.enqueued_at = utcnow()
 
 
-def _job_out(job: Job) -> dict:
+def _job_out(s, job: Job) -> dict:
+    """A job as the API shows it; a dump's job with its flights' jobs (``children``)."""
+    from service import fanout
+
+    kids = fanout.children(s, job.id) if job.parent_id is None else []
+    progress = fanout.waiting_progress(kids) if job.state == "waiting" else job.progress
     return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
-            "progress": round(float(job.progress), 4), "stage": job.stage,
+            "parent_id": job.parent_id, "flight_id": job.flight_id,
+            "children": [fanout.child_out(k) for k in kids],
+            "progress": round(float(progress), 4), "stage": job.stage,
             "stages": dict(job.stages or {}), "config_version": job.config_version,
             "flights": list(job.flights or []), "error": job.error,
             "warnings": list(job.warnings or []),
@@ -255,7 +262,7 @@ def _job_out(job: Job) -> dict:
 def job_status(ctx: Context, job_id: str) -> dict:
     """What a user sees of a job."""
     with session_scope(ctx.catalog) as s:
-        return _job_out(get_or_404(s, Job, job_id, "job"))
+        return _job_out(s, get_or_404(s, Job, job_id, "job"))
 
 
 def _paged(s, q, order, offset: int, limit: int) -> tuple[int, list]:
@@ -265,15 +272,16 @@ def _paged(s, q, order, offset: int, limit: int) -> tuple[int, list]:
 
 def list_jobs(ctx: Context, state: str | None = None, dump_id: str | None = None,
               limit: int = 100, offset: int = 0) -> dict:
-    """Jobs, newest first, filtered by state and dump; one page."""
-    q = select(Job)
+    """Dumps' jobs, newest first, filtered by state and dump; one page (each with its
+    flights' jobs)."""
+    q = select(Job).where(Job.parent_id.is_(None))
     if state:
         q = q.where(Job.state == state)
     if dump_id:
         q = q.where(Job.dump_id == dump_id)
     with session_scope(ctx.catalog) as s:
         total, jobs = _paged(s, q, (Job.created_at.desc(), Job.id), offset, limit)
-        out = [_job_out(j) for j in jobs]
+        out = [_job_out(s, j) for j in jobs]
     return {"jobs": out, **page(total, offset, out, limit)}
 
 
@@ -475,7 +483,8 @@ def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None
     if not copies:
         q = q.where(Flight.is_primary == 1)
     if state is not None:
-        latest = (select(Job.state).where(Job.dump_id == Flight.dump_id)
+        latest = (select(Job.state).where(Job.dump_id == Flight.dump_id,
+                                          Job.parent_id.is_(None))
                   .order_by(Job.created_at.desc()).limit(1).scalar_subquery())
         q = q.where(latest == state)
     with session_scope(ctx.catalog) as s:
@@ -502,7 +511,7 @@ def _latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
     latest: dict[str, Job] = {}
     if not dump_ids:
         return latest
-    for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
+    for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids), Job.parent_id.is_(None))
                          .order_by(Job.created_at)):
         latest[job.dump_id] = job
     return latest

@@ -1,5 +1,8 @@
 """Running a job, finding lost ones, and the nightly reprocessing: the workers' application layer.
 
+A dump's job ingests the dump, records its flights and fans out into one job per flight
+(``service.fanout``), each a task of its own, so a multi-flight dump uses every worker; it
+waits, and ends when its last flight's job does.
 A job is claimed in the catalog with a conditional update (queued, or running with a stale
 heartbeat), so a message delivered twice runs once. While it runs a thread beats the
 heartbeat; the reaper re-queues a job whose heartbeat stopped (its worker died) up to
@@ -33,6 +36,7 @@ from processing.ingest.drive import open_input
 from processing.ingest.flights import DECODER_VERSION, Flight, IngestResult, ingest
 from processing.pipeline import process
 from processing.provenance import PROCESSING_VERSION, file_sha256
+from service import fanout
 from service.app_logic import Context, config_for, match, send_job
 from service.catalog.db import session_scope
 from service.catalog.models import Dump, Job, NightlyRun, Result, SoundingMatch, SoundingRow, utcnow
@@ -60,6 +64,7 @@ class Claim:
     job_id: str
     owner: str
     attempt: int
+    parent_id: str | None = None  # a flight's job: the dump's job waiting for it
 
 
 def owner_name(ctx: Context) -> str:
@@ -109,11 +114,12 @@ def claim(ctx: Context, job_id: str) -> Claim | None:
     if rows != 1:
         log.info("job not claimed (done, failed or running elsewhere)", extra={"job_id": job_id})
         return None
-    c = Claim(job_id, owner, attempt)
+    c = Claim(job_id, owner, attempt, job.parent_id)
     if c.attempt > ctx.settings.max_attempts:
         fail(ctx, c, "too_many_attempts", 500,
              f"gave up after {ctx.settings.max_attempts} attempts (each worker died or timed "
              "out running it)")
+        settle_parent(ctx, c)
         return None
     return c
 
@@ -210,30 +216,37 @@ def save_ingest(ctx: Context, result: IngestResult, key: str, scratch: Path) -> 
     ctx.storage.publish_dir(d, key)
 
 
-def load_ingest(ctx: Context, key: str, scratch: Path) -> IngestResult | None:
-    """The cached IngestResult under ``key``, or None when there is none."""
+def load_ingest(ctx: Context, key: str, scratch: Path, only: str | None = None,
+                ) -> IngestResult | None:
+    """The cached IngestResult under ``key`` (with ``only``: of that one flight), or None
+    when there is none."""
     if not ctx.storage.exists(f"{key}/ingest_result.json"):
         return None
-    local = ctx.storage.fetch(key, scratch / "ingest-cache-in")
-    report = json.loads((local / "ingest_result.json").read_text())
+    report = json.loads(ctx.storage.read_bytes(f"{key}/ingest_result.json"))
+    wanted = [fr["flight_id"] for fr in report["flights"] if only in (None, fr["flight_id"])]
     flights = []
-    for fr in report["flights"]:
-        fdir = local / fr["flight_id"]
+    for fid in wanted:
+        fdir = ctx.storage.fetch(f"{key}/{fid}", scratch / "ingest-cache-in" / fid)
         streams = {p.stem: pd.read_parquet(p) for p in sorted(fdir.glob("*.parquet"))}
-        flights.append(Flight(fr["flight_id"], [], streams,
+        flights.append(Flight(fid, [], streams,
                               json.loads((fdir / "flight.json").read_text())))
     return IngestResult(flights, report)
 
 
 def ingest_with_cache(ctx: Context, dump_path: Path, dump_id: str, cfg, scratch: Path,
-                      ) -> IngestResult:
+                      only: str | None = None) -> IngestResult:
+    """The dump's decoded streams (with ``only``: that flight's), from the cache or decoded
+    and cached."""
     key = ingest_cache_key(dump_id, decode_key(cfg))
-    cached = load_ingest(ctx, key, scratch)
+    cached = load_ingest(ctx, key, scratch, only)
     if cached is not None:
         log.info("decoded streams from the cache", extra={"dump_id": dump_id, "key": key})
         return cached
     result = ingest(dump_path, bus_path=cfg.dbc, min_latency_s=cfg.gps_min_latency_ms / 1000.0)
     save_ingest(ctx, result, key, scratch)
+    if only is not None:
+        result = IngestResult([f for f in result.flights if f.flight_id == only],
+                              result.report)
     return result
 
 
@@ -429,32 +442,86 @@ def remove_leftovers(ctx: Context, c: Claim, job: Job, flight_ids: list[str]) ->
 
 
 def execute(ctx: Context, c: Claim) -> None:
-    """Ingest, run the chain, publish, switch: the body of a claimed job."""
+    """The body of a claimed job: a dump's (ingest, record, fan out) or a flight's."""
     with session_scope(ctx.catalog) as s:
         job = s.get(Job, c.job_id)
         dump = s.get(Dump, job.dump_id)
-    if not job.force and (done := already_current(ctx, job)):
-        with session_scope(ctx.catalog) as s:
-            s.execute(update(Job).where(_owned(c)).values(
-                state="succeeded", progress=1.0, stage="already current", flights=done,
-                finished_at=utcnow()))
+    if job.parent_id is not None:
+        execute_flight(ctx, c, job, dump)
         return
-    cfg = config_for(ctx, job.aircraft_sha256)
-    scratch = ctx.settings.work_dir / "jobs" / f"{job.id}-a{c.attempt}"
-    for old in scratch.parent.glob(f"{job.id}-a*"):
-        shutil.rmtree(old, ignore_errors=True)
-    scratch.mkdir(parents=True)
-    stages = Stages(ctx, c)
+    if not job.force and (done := already_current(ctx, job)):
+        _already_current(ctx, c, done)
+        return
+    cfg, scratch, stages = config_for(ctx, job.aircraft_sha256), _scratch(ctx, job, c), \
+        Stages(ctx, c)
     try:
-        local = ctx.storage.fetch(dump.storage_key, scratch / "dump" / dump.filename)
-        stages.update(0.01, "ingest", 0.0)
+        local = _fetch_dump(ctx, dump, scratch, stages)
         try:
             ingested = ingest_with_cache(ctx, local, dump.id, cfg, scratch)
         except BadInput as exc:
             reject(ctx, c, dump, str(exc), {"contents": drive_listing(local)})
             return
-        stages.update(0.04, "ingest", 1.0)
+        stages.update(0.04, "ingest", 1.0, force=True)
         keys = record_flights(ctx, dump, cfg, ingested)
+        if dump.state == "rejected":  # this version reads it
+            _accept_again(ctx, dump)
+        if not keys:
+            finish(ctx, c, stages)
+        elif not fanout.fan_out(ctx, _owned(c), keys, stages.done):
+            raise LostClaim(c.job_id)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _already_current(ctx: Context, c: Claim, flights: list[str]) -> None:
+    with session_scope(ctx.catalog) as s:
+        s.execute(update(Job).where(_owned(c)).values(
+            state="succeeded", progress=1.0, stage="already current", flights=flights,
+            finished_at=utcnow()))
+
+
+def _fetch_dump(ctx: Context, dump: Dump, scratch: Path, stages: Stages) -> Path:
+    local = ctx.storage.fetch(dump.storage_key, scratch / "dump" / dump.filename)
+    stages.update(0.01, "ingest", 0.0)
+    return local
+
+
+def _scratch(ctx: Context, job: Job, c: Claim) -> Path:
+    """This attempt's empty scratch folder (earlier attempts' removed)."""
+    scratch = ctx.settings.work_dir / "jobs" / f"{job.id}-a{c.attempt}"
+    for old in scratch.parent.glob(f"{job.id}-a*"):
+        shutil.rmtree(old, ignore_errors=True)
+    scratch.mkdir(parents=True)
+    return scratch
+
+
+def flight_current(ctx: Context, job: Job) -> bool:
+    """Whether a flight's job's flight already has a result of its version and config."""
+    with session_scope(ctx.catalog) as s:
+        fl = s.get(FlightRow, job.flight_id)
+        res = s.get(Result, fl.result_id) if fl.result_id is not None else None
+    return res is not None and res.processing_version == job.processing_version and \
+        res.config_hash == job.config_hash
+
+
+def execute_flight(ctx: Context, c: Claim, job: Job, dump: Dump) -> None:
+    """One flight of a dump: its decoded streams from the cache, the chain, publish,
+    switch, then the diagnosis; the dump's job ends when its last flight does."""
+    if not job.force and flight_current(ctx, job):
+        _already_current(ctx, c, [job.flight_id])
+        return
+    with session_scope(ctx.catalog) as s:
+        source = s.get(FlightRow, job.flight_id).source_flight_id
+    cfg, scratch, stages = config_for(ctx, job.aircraft_sha256), _scratch(ctx, job, c), \
+        Stages(ctx, c)
+    try:
+        local = _fetch_dump(ctx, dump, scratch, stages)
+        ingested = ingest_with_cache(ctx, local, dump.id, cfg, scratch, only=source)
+        if not ingested.flights:
+            raise BadInput(f"{dump.filename}: flight {source} is no longer found in the dump "
+                           "(decoder changed since its dump's job recorded it?)")
+        stages.update(0.04, "ingest", 1.0)
+        keys = {source: job.flight_id}
         soundings = soundings_for(ctx, keys.values())
         outputs = process([local], scratch / "out", aircraft=cfg, soundings=soundings,
                           progress=stages.callback(0.05, 0.90), ingested=ingested)
@@ -464,8 +531,6 @@ def execute(ctx: Context, c: Claim) -> None:
         published = publish(ctx, c, job, outputs, keys)
         switch(ctx, c, job, published, stages.done, finish=not ctx.settings.diagnose)
         remove_leftovers(ctx, c, job, [p.flight_id for p in published])
-        if dump.state == "rejected":
-            _accept_again(ctx, dump)
         if ctx.settings.diagnose:
             stages.update(0.92, "diagnosis", 0.0, force=True)
             if diagnose_or_record(ctx, c, stages, ingested, copies, cfg, soundings):
@@ -475,6 +540,18 @@ def execute(ctx: Context, c: Claim) -> None:
                 finish(ctx, c, stages)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def settle_parent(ctx: Context, c: Claim) -> None:
+    """A flight's job has ended: end its dump's job when it was the last (else a reaper
+    pass does, should the catalog be unreachable now)."""
+    if c.parent_id is None:
+        return
+    try:
+        fanout.settle(ctx, c.parent_id)
+    except OperationalError as exc:
+        log.warning("dump's job not settled now; the reaper will",
+                    extra={"job_id": c.parent_id, "error": str(exc)})
 
 
 DIAGNOSIS_FAULTS = (BadInput, ArithmeticError, ValueError, np.linalg.LinAlgError,
@@ -633,8 +710,9 @@ def run_job(ctx: Context, job_id: str) -> str:
         raise
     finally:
         beat.stop.set()
+        settle_parent(ctx, c)
     log.info("job finished", extra={"job_id": job_id, "attempt": c.attempt})
-    return "succeeded"
+    return "done"
 
 
 # ------------------------------------------------------------------------------ reaper
@@ -657,29 +735,42 @@ def broker_queue_length(ctx: Context) -> int | None:
 
 
 def reap(ctx: Context) -> dict:
-    """Re-queue jobs whose worker died, and jobs whose message the broker lost."""
+    """Re-queue jobs whose worker died, re-send jobs whose message the broker lost, end
+    dumps' jobs whose flights' jobs have all ended.
+
+    Every change is conditional on the job being as it was read (running, same owner and
+    attempt), so reapers on several hosts at once re-queue a job once.
+    """
     now = utcnow()
     stale = now - dt.timedelta(seconds=ctx.settings.stale_after_s)
     requeue, failed = [], []
     with session_scope(ctx.catalog) as s:
-        for job in s.scalars(select(Job).where(Job.state == "running")):
-            if job.heartbeat_at >= stale and not owner_dead(ctx, job.worker):
-                continue
-            if job.attempts >= ctx.settings.max_attempts:
-                job.state, job.finished_at, job.stage = "failed", now, "failed"
-                job.error = {"status": 500, "code": "worker_lost", "details": None,
-                             "message": f"the worker running it died {job.attempts} times"}
-                failed.append(job.id)
-            else:
-                job.state, job.worker = "queued", None
-                job.stage = "re-queued: its worker died or stopped beating"
-                requeue.append(job.id)
+        running = list(s.scalars(select(Job).where(Job.state == "running")))
+    for job in running:
+        if job.heartbeat_at >= stale and not owner_dead(ctx, job.worker):
+            continue
+        if job.attempts >= ctx.settings.max_attempts:
+            values = {"state": "failed", "finished_at": now, "stage": "failed",
+                      "error": {"status": 500, "code": "worker_lost", "details": None,
+                                "message": f"the worker running it died {job.attempts} "
+                                           "times"}}
+        else:
+            values = {"state": "queued", "worker": None,
+                      "stage": "re-queued: its worker died or stopped beating"}
+        with session_scope(ctx.catalog) as s:
+            n = s.execute(update(Job).where(
+                Job.id == job.id, Job.state == "running", Job.worker == job.worker,
+                Job.attempts == job.attempts).values(**values)).rowcount
+        if n == 1:
+            (failed if values["state"] == "failed" else requeue).append(job.id)
     lost = _lost_queued(ctx, now)
     for job_id in requeue + lost:
         send_job(ctx, job_id)
-    if requeue or failed or lost:
-        log.warning("reaper", extra={"requeued": requeue, "failed": failed, "resent": lost})
-    return {"requeued": requeue, "failed": failed, "resent": lost}
+    settled = fanout.settle_waiting(ctx)
+    if requeue or failed or lost or settled:
+        log.warning("reaper", extra={"requeued": requeue, "failed": failed, "resent": lost,
+                                     "settled": settled})
+    return {"requeued": requeue, "failed": failed, "resent": lost, "settled": settled}
 
 
 def _lost_queued(ctx: Context, now: dt.datetime) -> list[str]:

@@ -46,7 +46,6 @@ def celery_config(settings: Settings) -> dict:
         "worker_hijack_root_logger": False,
         "worker_send_task_events": False,
         "beat_schedule": {
-            "reap": {"task": REAP, "schedule": dt.timedelta(seconds=settings.reaper_period_s)},
             "nightly": {"task": NIGHTLY,
                         "schedule": dt.timedelta(seconds=settings.nightly_check_period_s)},
         },

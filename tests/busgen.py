@@ -36,11 +36,12 @@ def logger_clock(gps_s):
     return LOGGER_START_S + (np.asarray(gps_s) - gps0) * (1 + DRIFT_PPM * 1e-6)
 
 
-def make_log(seconds: float = 60.0, seed: int = 0) -> MiniLog:
-    """Frames of every message for ``seconds`` (see module docstring)."""
+def make_log(seconds: float = 60.0, seed: int = 0, start_s: float = 0.0) -> MiniLog:
+    """Frames of every message for ``seconds`` from ``start_s`` after the usual start (see
+    module docstring)."""
     bus = load_bus()
     rng = np.random.default_rng(seed)
-    gps0 = WEEK * 604800.0 + TOW0_S
+    gps0 = WEEK * 604800.0 + TOW0_S + start_s
     tables = []
 
     def add(name, t, **vals):

@@ -23,7 +23,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-JOB_STATES = ("queued", "running", "succeeded", "failed")
+#: "waiting": a dump's job whose flights run as child jobs of their own (``parent_id``)
+JOB_STATES = ("queued", "running", "waiting", "succeeded", "failed")
 ROLES = ("reader", "uploader", "admin")
 
 
@@ -99,11 +100,17 @@ class DumpConfig(Base):
 
 
 class Job(Base):
-    """One run of the chain over one dump, with its own state, attempts and heartbeat."""
+    """One run of the chain over one dump, with its own state, attempts and heartbeat.
+
+    A dump's job ingests and records the flights, then waits for one child job per flight
+    (``parent_id`` set, ``flight_id`` its flight), each a task of its own on any worker.
+    """
 
     __tablename__ = "jobs"
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     dump_id: Mapped[str] = mapped_column(ForeignKey("dumps.id"), index=True)
+    parent_id: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
+    flight_id: Mapped[str | None] = mapped_column(String(120), nullable=True)
     kind: Mapped[str] = mapped_column(String(20), default="process")
     state: Mapped[str] = mapped_column(String(12), default="queued", index=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)

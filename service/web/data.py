@@ -207,7 +207,8 @@ def latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
     """The newest job of each dump."""
     latest: dict[str, Job] = {}
     if dump_ids:
-        for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
+        for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids),
+                                               Job.parent_id.is_(None))
                              .order_by(Job.created_at)):
             latest[job.dump_id] = job
     return latest
@@ -229,15 +230,21 @@ def job_page(catalog_url: str, page: int, per_page: int, cache: SummaryCache | N
              ) -> dict:
     """Newest jobs first, with the total; finished jobs with their results' warnings."""
     with session_scope(catalog_url) as s:
-        total = s.scalar(select(func.count()).select_from(Job))
-        jobs = list(s.scalars(select(Job).order_by(Job.created_at.desc(), Job.id)
+        top = select(Job).where(Job.parent_id.is_(None))  # a dump's job stands for its flights'
+        total = s.scalar(select(func.count()).select_from(top.subquery()))
+        jobs = list(s.scalars(top.order_by(Job.created_at.desc(), Job.id)
                               .offset((page - 1) * per_page).limit(per_page)))
         done = [j.id for j in jobs if j.state == "succeeded"]
-        results = list(s.scalars(select(Result).where(Result.job_id.in_(done)))) \
+        # A flight's result belongs to its flight's job: the page shows it on the dump's.
+        owner = {j: j for j in done}
+        if done:
+            owner.update(s.execute(select(Job.id, Job.parent_id)
+                                   .where(Job.parent_id.in_(done))).tuples().all())
+        results = list(s.scalars(select(Result).where(Result.job_id.in_(list(owner))))) \
             if done and cache is not None else []
     warned: dict[str, list[str]] = {}
     for res in results:
-        warned.setdefault(res.job_id, []).extend(
+        warned.setdefault(owner[res.job_id], []).extend(
             f"{res.flight_id} {w}" for w in cache.get(res).warnings)
     return {"rows": [job_view(j, warned.get(j.id, [])) for j in jobs], "total": total}
 

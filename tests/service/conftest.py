@@ -43,15 +43,30 @@ def zip_folder(folder: Path, archive: Path) -> Path:
     return archive
 
 
-def busgen_dump(path: Path, seconds: float = 60.0, seed: int = 0) -> Path:
+def busgen_dump(path: Path, seconds: float = 60.0, seed: int = 0, start_s: float = 0.0,
+                ) -> Path:
     """A hand-made single-file dump (tests/busgen.py), independent of the simulator."""
     from processing.bus.blf import write_blf
     from tests.busgen import make_log
 
-    log = make_log(seconds, seed)
+    log = make_log(seconds, seed, start_s)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_blf(path, log.logger_time_s, log.ids, log.payload)
     return path
+
+
+def two_flight_dump(folder: Path, seconds: float = 20.0, seed: int = 0) -> Path:
+    """A zipped drive holding two hand-made flights an hour apart (two logs)."""
+    import datetime as dt
+
+    from processing.ingest.flights import gps_to_utc_datetime
+    from tests.busgen import TOW0_S, WEEK
+
+    drive = folder / "drive"
+    for k in range(2):
+        start = gps_to_utc_datetime(WEEK * 604800.0 + TOW0_S) + dt.timedelta(hours=k)
+        busgen_dump(drive / f"{start:%m%d%H%M}.BLF", seconds, seed + k, start_s=3600.0 * k)
+    return zip_folder(drive, folder / "two-flights.zip")
 
 
 def other_dump(tmp: Path) -> tuple[Path, Path | None]:

@@ -70,3 +70,18 @@ def add_result(api: InProc, flight_id: str, day: str, tables: dict, documents: d
         flight.setdefault("source_flight_id", flight_id)
         flight.setdefault("group_id", flight_id)
         s.add(Flight(id=flight_id, dump_id="d" * 64, aircraft="test", result_id=1, **flight))
+
+
+def drain(api: InProc, job_id: str, limit: int = 50) -> None:
+    """Run ``job_id`` here, then every job it sent (its flights'), as workers would."""
+    from service import jobs
+
+    start = len(api.sent)
+    jobs.execute(api.ctx, jobs.claim(api.ctx, job_id))
+    for _ in range(limit):
+        if len(api.sent) == start:
+            return
+        child = api.sent[start]
+        start += 1
+        assert jobs.run_job(api.ctx, child) == "done", child
+    raise AssertionError(f"more than {limit} jobs sent while draining {job_id}")

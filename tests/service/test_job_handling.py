@@ -13,7 +13,7 @@ from service import app_logic, jobs
 from service.catalog.db import session_scope
 from service.catalog.models import Dump, Job
 from tests.service.conftest import busgen_dump
-from tests.service.inproc import make_inproc
+from tests.service.inproc import drain, make_inproc
 from tests.service.test_hostile_uploads import ABSOLUTE
 
 
@@ -156,7 +156,7 @@ def test_a_stage_warning_reaches_the_job_and_the_metrics(tmp_path, sample):
                         headers=api.headers("uploader"))
     assert r.status_code == 202, r.text
     job_id = r.json()["job_id"]
-    jobs.execute(api.ctx, jobs.claim(api.ctx, job_id))
+    drain(api, job_id)
     job = api.client.get(f"/api/v1/jobs/{job_id}", headers=api.headers("reader")).json()
     assert job["state"] == "succeeded", job
     assert any("filter2" in w and "phase_sign" in w for w in job["warnings"]), job
