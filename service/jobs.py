@@ -57,6 +57,8 @@ class LostClaim(Exception):
 
 
 TRANSIENT = (OSError, OperationalError, Transient)
+#: seconds a queued job may go unmarked as sent before the reaper sends it
+UNSENT_GRACE_S = 10.0
 
 
 @dataclass
@@ -776,9 +778,12 @@ def reap(ctx: Context) -> dict:
 def _lost_queued(ctx: Context, now: dt.datetime) -> list[str]:
     """Queued jobs never sent, or sent long ago while the broker's queue is empty."""
     old = now - dt.timedelta(seconds=ctx.settings.requeue_queued_after_s)
+    # A job is inserted, then sent, then marked sent: give the sender time to mark it.
+    made = now - dt.timedelta(seconds=UNSENT_GRACE_S)
     with session_scope(ctx.catalog) as s:
         unsent = list(s.scalars(select(Job.id).where(Job.state == "queued",
-                                                     Job.enqueued_at.is_(None))))
+                                                     Job.enqueued_at.is_(None),
+                                                     Job.created_at < made)))
         waiting = list(s.scalars(select(Job.id).where(Job.state == "queued",
                                                       Job.enqueued_at < old)))
     if waiting and broker_queue_length(ctx) == 0:

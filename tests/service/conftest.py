@@ -115,6 +115,7 @@ class Stack:
     settings: Settings
     procs: dict = field(default_factory=dict)
     tokens: dict = field(default_factory=dict)
+    quiet: bool = False  # the processes' standard output (Celery's banner) discarded
 
     @property
     def url(self) -> str:
@@ -128,8 +129,9 @@ class Stack:
         env = child_env(self.settings)
         cmds = commands(self.settings)
         for n in names or ("api", "worker", "beat"):
-            self.procs[n] = subprocess.Popen(cmds[n], env=env, cwd=ROOT,
-                                             start_new_session=True)
+            self.procs[n] = subprocess.Popen(
+                cmds[n], env=env, cwd=ROOT, start_new_session=True,
+                stdout=subprocess.DEVNULL if self.quiet else None)
         if "api" in (names or ("api",)):
             wait_healthy(self.url, 60)
 

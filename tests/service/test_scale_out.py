@@ -3,7 +3,9 @@ S3 protocol (moto's server on 127.0.0.1, through s3fs: the code path of producti
 two worker "hosts" with their own scratch folders that share only broker, catalog and store.
 
 Two dumps are processed on the two hosts; then a worker is SIGKILLed mid-job and the job is
-taken over by the other host within 30 s, completing once.
+taken over by the other host within 30 s, completing once. A dump of two flights runs as two
+flights' jobs on the two hosts at once; a SIGKILL of one of their workers re-queues that
+flight's job within 30 s and the other flight's job is not run again.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from tests.service.conftest import (
     other_dump,
     postgres_database,
     require_services,
+    two_flight_dump,
 )
 
 AMQP_URL = "amqp://guest:guest@127.0.0.1:5672//"
@@ -119,8 +122,16 @@ def hosts(request, tmp_path):
 
 
 def owners(stack, job_ids) -> dict[str, str]:
+    """The worker (``host:pid:aN``) each job ran on; a dump's job: its flights' jobs'."""
     with session_scope(stack.settings.catalog) as s:
-        return {j.id: j.worker for j in s.scalars(select(Job).where(Job.id.in_(job_ids)))}
+        rows = s.scalars(select(Job).where(Job.id.in_(job_ids) | Job.parent_id.in_(job_ids)))
+        return {j.id: j.worker for j in rows if j.worker}
+
+
+def child_jobs(stack, job_id: str) -> list[Job]:
+    with session_scope(stack.settings.catalog) as s:
+        return list(s.scalars(select(Job).where(Job.parent_id == job_id)
+                              .order_by(Job.flight_id)))
 
 
 def test_two_hosts_share_broker_catalog_and_s3(hosts, sample, tmp_path):
@@ -145,22 +156,72 @@ def test_two_hosts_share_broker_catalog_and_s3(hosts, sample, tmp_path):
 
     # A worker killed mid-job: the other host takes the job over within 30 s, runs it once.
     up = a.upload(sample.dump, sample.aircraft, reprocess="true").json()
-    with a.client("reader") as c:
-        while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["stage"] in (
-                None, "queued", "starting", "ingest"):
-            time.sleep(0.1)
-    victim = a if owners(a, [up["job_id"]])[up["job_id"]].startswith("host-a") else b
+    kid = wait_in_chain(a, up["job_id"])[0]
+    victim = a if kid.worker.startswith("host-a") else b
     victim.kill("worker")
     t0 = time.monotonic()
-    with a.client("reader") as c:
-        while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["attempts"] < 2:
-            assert time.monotonic() - t0 < RECOVERY_LIMIT_S, job
-            time.sleep(0.2)
+    while next(k for k in child_jobs(a, up["job_id"]) if k.id == kid.id).attempts < 2:
+        assert time.monotonic() - t0 < RECOVERY_LIMIT_S
+        time.sleep(0.2)
     recovery_s = time.monotonic() - t0
     print(f"recovery after SIGKILL of {victim.settings.node_name}'s worker: {recovery_s:.1f} s")
     job = a.wait_job(up["job_id"], timeout=600)
-    assert job["state"] == "succeeded" and job["attempts"] == 2, job
+    assert job["state"] == "succeeded" and job["children"][0]["attempts"] == 2, job
     with session_scope(a.settings.catalog) as s:
         results = s.scalar(select(func.count()).select_from(Result)
-                           .where(Result.job_id == up["job_id"]))
-    assert results == len(job["flights"])
+                           .where(Result.job_id == kid.id))
+    assert results == len(job["flights"]) == 1
+
+
+def wait_in_chain(stack, job_id: str, n: int = 1, timeout: float = 300.0) -> list[Job]:
+    """The dump's flights' jobs once ``n`` of them run inside the chain."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        kids = child_jobs(stack, job_id)
+        busy = [k for k in kids if k.state == "running"
+                and k.stage not in (None, "queued", "starting", "ingest")]
+        if len(busy) >= n:
+            return busy
+        time.sleep(0.1)
+    raise AssertionError(f"fewer than {n} flights' jobs of {job_id} in the chain: {kids}")
+
+
+def test_a_two_flight_dump_runs_on_both_hosts_and_a_kill_reruns_one_flight(hosts, tmp_path):
+    a, b, _bucket, _fs = hosts
+    up = a.upload(two_flight_dump(tmp_path, seconds=20.0, seed=7)).json()
+    seen = []
+    with a.client("reader") as c:
+        deadline = time.monotonic() + 300
+        while len(kids := [k for k in child_jobs(a, up["job_id"]) if k.state == "running"
+                           and k.stage not in ("starting", "ingest")]) < 2:
+            job = c.get(f"/api/v1/jobs/{up['job_id']}").json()
+            seen.append(job["state"])
+            assert time.monotonic() < deadline, (job, kids)
+            time.sleep(0.1)
+        job = c.get(f"/api/v1/jobs/{up['job_id']}").json()
+    # Two tasks at once, on the two hosts; the dump's job waits for them.
+    assert job["state"] == "waiting" and len(job["children"]) == 2, job
+    assert {k["flight_id"] for k in job["children"]} == set(job["flights"])
+    hosts_used = {k.worker.split(":")[0] for k in kids}
+    assert hosts_used == {"host-a", "host-b"}, [k.worker for k in kids]
+    victim_job = next(k for k in kids if k.worker.startswith("host-b"))
+    other = next(k for k in kids if k is not victim_job)
+    b.kill("worker")
+    t0 = time.monotonic()
+    while (now := next(k for k in child_jobs(a, up["job_id"]) if k.id == victim_job.id)
+           ).worker == victim_job.worker:
+        assert time.monotonic() - t0 < RECOVERY_LIMIT_S, now.stage
+        time.sleep(0.1)
+    requeued_s = time.monotonic() - t0
+    print(f"flight's job re-queued {requeued_s:.1f} s after the SIGKILL of host-b's worker")
+    job = a.wait_job(up["job_id"], timeout=600, states=("succeeded", "failed"))
+    assert job["state"] == "succeeded", job
+    assert "waiting" in seen and seen.index("waiting") < len(seen)
+    attempts = {k["job_id"]: k["attempts"] for k in job["children"]}
+    assert attempts == {victim_job.id: 2, other.id: 1}, attempts
+    assert all(k["state"] == "succeeded" for k in job["children"])
+    with session_scope(a.settings.catalog) as s:
+        results = list(s.scalars(select(Result).where(Result.job_id.in_(list(attempts)))))
+    assert sorted(r.job_id for r in results) == sorted(attempts)  # one result per flight
+    assert {r.job_id: r.storage_key.rsplit("-a", 1)[1] for r in results} == {
+        victim_job.id: "2", other.id: "1"}
