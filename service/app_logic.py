@@ -21,6 +21,7 @@ from pathlib import Path
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import aliased
 
 from processing.config import AircraftConfig, load_aircraft, parse_aircraft, reference_aircraft
 from processing.errors import BadInput
@@ -430,7 +431,7 @@ def discard_upload(path: Path) -> None:
 
 # ------------------------------------------------------------------------------ flights
 
-def _flight_out(fl: Flight, res: Result | None, job: Job | None, copies: list[str]) -> dict:
+def _flight_out(fl: Flight, res: Result | None, state: str | None, copies: list[str]) -> dict:
     return {"flight_id": fl.id, "source_flight_id": fl.source_flight_id,
             "dump_id": fl.dump_id, "aircraft": fl.aircraft,
             "date": fl.utc_start.date().isoformat(), "utc_start": fl.utc_start,
@@ -438,7 +439,7 @@ def _flight_out(fl: Flight, res: Result | None, job: Job | None, copies: list[st
             "lat_deg": fl.lat_deg, "lon_deg": fl.lon_deg,
             "group_id": fl.group_id, "primary": bool(fl.is_primary),
             "copies": [c for c in copies if c != fl.id],
-            "state": job.state if job else "queued",
+            "state": state or "queued",
             "processing_version": res.processing_version if res else None,
             "config_hash": res.config_hash if res else None,
             "products": list(res.products) if res else [],
@@ -482,19 +483,16 @@ def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None
         q = q.where(Result.processing_version == processing_version)
     if not copies:
         q = q.where(Flight.is_primary == 1)
+    flight_state = _flight_state()
     if state is not None:
-        latest = (select(Job.state).where(Job.dump_id == Flight.dump_id,
-                                          Job.parent_id.is_(None))
-                  .order_by(Job.created_at.desc()).limit(1).scalar_subquery())
-        q = q.where(latest == state)
+        q = q.where(flight_state == state)
+    q = q.add_columns(flight_state.label("state"))
     with session_scope(ctx.catalog) as s:
         total = s.scalar(select(func.count()).select_from(q.subquery()))
         rows = s.execute(q.order_by(Flight.utc_start, Flight.id).offset(offset).limit(limit)
                          ).all()
-        jobs = _latest_jobs(s, {fl.dump_id for fl, _ in rows})
-        groups = copies_of(s, {fl.group_id for fl, _ in rows})
-    out = [_flight_out(fl, res, jobs.get(fl.dump_id), groups.get(fl.group_id, []))
-           for fl, res in rows]
+        groups = copies_of(s, {fl.group_id for fl, _, _ in rows})
+    out = [_flight_out(fl, res, st, groups.get(fl.group_id, [])) for fl, res, st in rows]
     return {"flights": out, **page(total, offset, out, limit)}
 
 
@@ -503,18 +501,22 @@ def flight_info(ctx: Context, flight_id: str) -> dict:
     with session_scope(ctx.catalog) as s:
         fl = get_or_404(s, Flight, flight_id, "flight")
         res = s.get(Result, fl.result_id) if fl.result_id is not None else None
-        job = _latest_jobs(s, {fl.dump_id}).get(fl.dump_id)
-        return _flight_out(fl, res, job, copies_of(s, {fl.group_id})[fl.group_id])
+        state = s.scalar(select(_flight_state()).where(Flight.id == fl.id))
+        return _flight_out(fl, res, state, copies_of(s, {fl.group_id})[fl.group_id])
 
 
-def _latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
-    latest: dict[str, Job] = {}
-    if not dump_ids:
-        return latest
-    for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids), Job.parent_id.is_(None))
-                         .order_by(Job.created_at)):
-        latest[job.dump_id] = job
-    return latest
+def _flight_state():
+    """A flight's state (SQL, correlated to ``Flight``): its own flight's job under its
+    dump's latest job, or that job's own state before it fanned out (or when it failed
+    reading the dump, or found the results current)."""
+    child = aliased(Job)
+    latest = (select(Job.id).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
+              .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
+    own = (select(child.state).where(child.parent_id == latest, child.flight_id == Flight.id)
+           .limit(1).scalar_subquery())
+    dumps = (select(Job.state).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
+             .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
+    return func.coalesce(own, dumps)
 
 
 def current_result(ctx: Context, flight_id: str) -> Result:
