@@ -225,8 +225,11 @@ def insert_ignore(s, model, values: dict, conflict: list[str]) -> bool:
         from sqlalchemy.dialects.postgresql import insert
     else:
         from sqlalchemy.dialects.sqlite import insert
-    stmt = insert(model).values(**values).on_conflict_do_nothing(index_elements=conflict)
-    return s.execute(stmt).rowcount == 1
+    # RETURNING, not rowcount: psycopg reports -1 rows for this statement through the ORM
+    # session, which read as "not inserted" and left every new job unsent on PostgreSQL.
+    stmt = (insert(model).values(**values).on_conflict_do_nothing(index_elements=conflict)
+            .returning(*model.__table__.primary_key.columns))
+    return s.execute(stmt).first() is not None
 
 
 def send_job(ctx: Context, job_id: str) -> None:

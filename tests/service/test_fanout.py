@@ -132,3 +132,33 @@ def test_the_reaper_ends_a_dumps_job_whose_flights_jobs_ended(tmp_path, drive):
     assert jobs.reap(api.ctx)["settled"] == [job_id]
     assert get(api, f"/jobs/{job_id}")["state"] == "succeeded"
     assert fanout.settle(api.ctx, job_id) is None  # once
+
+
+def test_on_postgresql_a_new_job_is_sent_at_once(tmp_path, drive):
+    """insert-on-conflict says whether it inserted on PostgreSQL too, so a new job (and each
+    flight's job) is sent when made, not left for the reaper's pass."""
+    from tests.service.conftest import postgres_database, require_services
+
+    require_services()
+    url, drop = postgres_database()
+    try:
+        api = make_inproc(tmp_path / "data", catalog_url=url)
+        files = {"file": (drive.name, drive.read_bytes())}
+        r = api.client.post("/api/v1/uploads", files=files, headers=api.headers("uploader"))
+        up = r.json()
+        assert up["new_job"] and api.sent == [up["job_id"]], up
+        again = api.client.post("/api/v1/uploads", files=files,
+                                headers=api.headers("uploader")).json()
+        assert again["job_id"] == up["job_id"] and not again["new_job"]
+        assert api.sent == [up["job_id"]]
+        forced = api.client.post("/api/v1/uploads", files=files, params={"reprocess": "true"},
+                                 headers=api.headers("uploader")).json()
+        assert forced["new_job"] and api.sent == [up["job_id"], forced["job_id"]]
+        jobs.execute(api.ctx, jobs.claim(api.ctx, up["job_id"]))
+        kids = [k["job_id"] for k in get(api, f"/jobs/{up['job_id']}")["children"]]
+        assert len(kids) == 2 and api.sent[2:] == kids
+    finally:
+        from service.catalog.db import dispose_all
+
+        dispose_all()
+        drop()
