@@ -63,6 +63,7 @@ class ChildJobOut(BaseModel):
     state: Literal["queued", "running", "succeeded", "failed"]
     progress: float = Field(ge=0.0, le=1.0)
     stage: str | None
+    stages: dict[str, Any] = Field(description="each stage's fraction done on this flight")
     attempts: int
     worker: str | None = Field(description="the worker process running (or that ran) it: "
                                            "host:pid:attempt")

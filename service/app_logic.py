@@ -21,7 +21,6 @@ from pathlib import Path
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import aliased
 
 from processing.config import AircraftConfig, load_aircraft, parse_aircraft, reference_aircraft
 from processing.errors import BadInput
@@ -250,12 +249,14 @@ def _job_out(s, job: Job) -> dict:
     from service import fanout
 
     kids = fanout.children(s, job.id) if job.parent_id is None else []
-    progress = fanout.waiting_progress(kids) if job.state == "waiting" else job.progress
+    waiting = job.state == "waiting"
+    progress = fanout.waiting_progress(kids) if waiting else job.progress
+    stages = fanout.merged_stages(job.stages, kids) if waiting else job.stages
     return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
             "parent_id": job.parent_id, "flight_id": job.flight_id,
             "children": [fanout.child_out(k) for k in kids],
             "progress": round(float(progress), 4), "stage": job.stage,
-            "stages": dict(job.stages or {}), "config_version": job.config_version,
+            "stages": dict(stages or {}), "config_version": job.config_version,
             "flights": list(job.flights or []), "error": job.error,
             "warnings": list(job.warnings or []),
             "attempts": job.attempts, "processing_version": job.processing_version,
@@ -486,10 +487,12 @@ def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None
         q = q.where(Result.processing_version == processing_version)
     if not copies:
         q = q.where(Flight.is_primary == 1)
-    flight_state = _flight_state()
+    from service.fanout import flight_state
+
+    state_of = flight_state()
     if state is not None:
-        q = q.where(flight_state == state)
-    q = q.add_columns(flight_state.label("state"))
+        q = q.where(state_of == state)
+    q = q.add_columns(state_of.label("state"))
     with session_scope(ctx.catalog) as s:
         total = s.scalar(select(func.count()).select_from(q.subquery()))
         rows = s.execute(q.order_by(Flight.utc_start, Flight.id).offset(offset).limit(limit)
@@ -504,22 +507,10 @@ def flight_info(ctx: Context, flight_id: str) -> dict:
     with session_scope(ctx.catalog) as s:
         fl = get_or_404(s, Flight, flight_id, "flight")
         res = s.get(Result, fl.result_id) if fl.result_id is not None else None
-        state = s.scalar(select(_flight_state()).where(Flight.id == fl.id))
+        from service.fanout import flight_state
+
+        state = s.scalar(select(flight_state()).where(Flight.id == fl.id))
         return _flight_out(fl, res, state, copies_of(s, {fl.group_id})[fl.group_id])
-
-
-def _flight_state():
-    """A flight's state (SQL, correlated to ``Flight``): its own flight's job under its
-    dump's latest job, or that job's own state before it fanned out (or when it failed
-    reading the dump, or found the results current)."""
-    child = aliased(Job)
-    latest = (select(Job.id).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
-              .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
-    own = (select(child.state).where(child.parent_id == latest, child.flight_id == Flight.id)
-           .limit(1).scalar_subquery())
-    dumps = (select(Job.state).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
-             .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
-    return func.coalesce(own, dumps)
 
 
 def current_result(ctx: Context, flight_id: str) -> Result:

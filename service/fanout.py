@@ -16,11 +16,12 @@ from __future__ import annotations
 import logging
 import uuid
 
-from sqlalchemy import select
+from sqlalchemy import func, select
+from sqlalchemy.orm import aliased
 
 from service.app_logic import Context, insert_ignore, send_job
 from service.catalog.db import session_scope
-from service.catalog.models import Job, utcnow
+from service.catalog.models import Flight, Job, utcnow
 
 log = logging.getLogger(__name__)
 TERMINAL = ("succeeded", "failed")
@@ -86,6 +87,7 @@ def settle(ctx: Context, parent_id: str) -> str | None:
         parent.flights = sorted({f for k in kids for f in (k.flights or [k.flight_id])})
         parent.warnings = [w for k in kids for w in (k.warnings or [])]
         parent.progress, parent.finished_at = 1.0, utcnow()
+        parent.stages = merged_stages(parent.stages, kids)
         if failed:
             parent.state, parent.stage, parent.error = "failed", "failed", \
                 flights_failed(failed, len(kids))
@@ -121,8 +123,21 @@ def child_out(k: Job) -> dict:
     """A child job as its parent's resource lists it."""
     return {"job_id": k.id, "flight_id": k.flight_id, "state": k.state,
             "progress": round(float(k.progress), 4), "stage": k.stage,
-            "attempts": k.attempts, "worker": k.worker, "warnings": list(k.warnings or []),
+            "stages": dict(k.stages or {}), "attempts": k.attempts, "worker": k.worker,
+            "warnings": list(k.warnings or []),
             "error": k.error, "started_at": k.started_at, "finished_at": k.finished_at}
+
+
+def merged_stages(own: dict | None, kids: list[Job]) -> dict:
+    """The dump's job's stages: its own (ingest), then each stage's least fraction over its
+    flights' jobs, or a flight's "failed: <why>" (a diagnosis that failed) naming it."""
+    out = dict(own or {})
+    names = [n for k in kids for n in (k.stages or {}) if n not in out]
+    for name in dict.fromkeys(names):
+        values = [(k.flight_id, (k.stages or {}).get(name, 0.0)) for k in kids]
+        failed = [f"{v} ({fid})" for fid, v in values if isinstance(v, str)]
+        out[name] = failed[0] if failed else min(float(v) for _, v in values)
+    return out
 
 
 def waiting_progress(kids: list[Job]) -> float:
@@ -131,3 +146,17 @@ def waiting_progress(kids: list[Job]) -> float:
         return PARENT_SHARE
     done = [1.0 if k.state in TERMINAL else float(k.progress) for k in kids]
     return PARENT_SHARE + (1.0 - PARENT_SHARE) * sum(done) / len(done)
+
+
+def flight_state():
+    """A flight's state (SQL, correlated to ``Flight``): its own flight's job under its
+    dump's latest job, or that job's own state before it fanned out (or when it failed
+    reading the dump, or found the results current)."""
+    child = aliased(Job)
+    latest = (select(Job.id).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
+              .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
+    own = (select(child.state).where(child.parent_id == latest, child.flight_id == Flight.id)
+           .limit(1).scalar_subquery())
+    dumps = (select(Job.state).where(Job.dump_id == Flight.dump_id, Job.parent_id.is_(None))
+             .order_by(Job.created_at.desc(), Job.id).limit(1).scalar_subquery())
+    return func.coalesce(own, dumps)

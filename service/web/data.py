@@ -19,6 +19,7 @@ from sqlalchemy import func, select
 
 from service.catalog.db import session_scope
 from service.catalog.models import Flight, Job, Result, SoundingMatch
+from service.fanout import flight_state
 
 log = logging.getLogger(__name__)
 
@@ -178,40 +179,28 @@ def flight_page(catalog_url: str, cache: SummaryCache, *, date_from: dt.date | N
     order = [key.desc() if descending else key.asc(), Flight.id]
     with session_scope(catalog_url) as s:
         total = s.scalar(select(func.count()).select_from(Flight).where(*where))
-        rows = s.execute(select(Flight, Result).outerjoin(Result, Flight.result_id == Result.id)
+        rows = s.execute(select(Flight, Result, flight_state())
+                         .outerjoin(Result, Flight.result_id == Result.id)
                          .where(*where).order_by(*order)
                          .offset((page - 1) * per_page).limit(per_page)).all()
-        jobs = latest_jobs(s, {fl.dump_id for fl, _ in rows})
-        matches = best_matches(s, [fl.id for fl, _ in rows])
+        matches = best_matches(s, [fl.id for fl, _, _ in rows])
         aircraft_names = list(s.scalars(select(Flight.aircraft).distinct()
                                         .order_by(Flight.aircraft).limit(500)))
-    out = [_flight_row(fl, res, jobs.get(fl.dump_id), matches.get(fl.id), cache)
-           for fl, res in rows]
+    out = [_flight_row(fl, res, state, matches.get(fl.id), cache) for fl, res, state in rows]
     return {"rows": out, "total": total, "aircraft": aircraft_names}
 
 
-def _flight_row(fl: Flight, res: Result | None, job: Job | None, m: SoundingMatch | None,
+def _flight_row(fl: Flight, res: Result | None, state: str | None, m: SoundingMatch | None,
                 cache: SummaryCache) -> dict:
     summary = cache.get(res) if res is not None else None
     return {"flight_id": fl.id, "aircraft": fl.aircraft, "utc_start": fl.utc_start,
             "date": fl.utc_start.date().isoformat(),
             "duration_s": (fl.utc_end - fl.utc_start).total_seconds(),
             "products": list(res.products) if res else [],
-            "state": job.state if job else "queued",
+            "state": state or "queued",
             "health": summary.health["overall"] if summary else "unknown",
             "finding": summary.finding if summary else "not run",
             "sounding": m, "has_radiosonde": bool(res and "radiosonde" in res.documents)}
-
-
-def latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
-    """The newest job of each dump."""
-    latest: dict[str, Job] = {}
-    if dump_ids:
-        for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids),
-                                               Job.parent_id.is_(None))
-                             .order_by(Job.created_at)):
-            latest[job.dump_id] = job
-    return latest
 
 
 def best_matches(s, flight_ids: list[str]) -> dict[str, SoundingMatch]:

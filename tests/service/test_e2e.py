@@ -38,9 +38,11 @@ def processed(stack, sample):
     up = r.json()
     seen = []
     with stack.client("reader") as c:
-        while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["state"] in ("queued",
-                                                                                 "running"):
-            seen.append((job["stage"], job["progress"], dict(job["stages"])))
+        while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["state"] in (
+                "queued", "running", "waiting"):
+            # The dump's overall progress; the stage is its flight's job's once it fanned out.
+            step = job["children"][0] if job["children"] else job
+            seen.append((step["stage"], job["progress"], dict(step["stages"])))
             time.sleep(0.1)
     assert job["state"] == "succeeded", job
     return up, job, seen

@@ -57,6 +57,7 @@ def test_a_dump_of_two_flights_waits_for_two_flights_jobs(tmp_path, drive):
     assert jobs.run_job(api.ctx, kids[0]["job_id"]) == "done"
     job = get(api, f"/jobs/{job_id}")
     assert job["state"] == "waiting" and 0.5 < job["progress"] < 1.0, job
+    assert job["stages"]["navigation"] == 0.0  # the least over its flights
     states = {f["flight_id"]: (f["state"], bool(f["products"]))
               for f in get(api, "/flights")["flights"]}
     assert states == {kids[0]["flight_id"]: ("succeeded", True),
@@ -66,6 +67,7 @@ def test_a_dump_of_two_flights_waits_for_two_flights_jobs(tmp_path, drive):
     job = get(api, f"/jobs/{job_id}")
     assert job["state"] == "succeeded" and job["progress"] == 1.0, job
     assert [k["state"] for k in job["children"]] == ["succeeded", "succeeded"]
+    assert job["stages"]["ingest"] == job["stages"]["navigation"] == 1.0, job["stages"]
     assert job["warnings"] == [w for k in job["children"] for w in k["warnings"]]
     for k in job["children"]:  # one result per flight, from its flight's job
         assert count(api, Result, Result.job_id == k["job_id"],
