@@ -202,7 +202,7 @@ def ensure_job(ctx: Context, dump_id: str, kind: str, force: bool = False,
         existing = s.scalar(select(Job).where(Job.job_key == key))
         if force:
             key = f"{key}:forced:{new_id}"
-        elif existing is not None and renew and existing.state not in ("queued", "running"):
+        elif existing is not None and renew and existing.state in ("succeeded", "failed"):
             key = f"{key}:after:{existing.id}"
         elif existing is not None:
             return existing.id, False
@@ -224,8 +224,11 @@ def insert_ignore(s, model, values: dict, conflict: list[str]) -> bool:
         from sqlalchemy.dialects.postgresql import insert
     else:
         from sqlalchemy.dialects.sqlite import insert
-    stmt = insert(model).values(**values).on_conflict_do_nothing(index_elements=conflict)
-    return s.execute(stmt).rowcount == 1
+    # RETURNING, not rowcount: psycopg reports -1 rows for this statement through the ORM
+    # session, which read as "not inserted" and left every new job unsent on PostgreSQL.
+    stmt = (insert(model).values(**values).on_conflict_do_nothing(index_elements=conflict)
+            .returning(*model.__table__.primary_key.columns))
+    return s.execute(stmt).first() is not None
 
 
 def send_job(ctx: Context, job_id: str) -> None:
@@ -241,10 +244,19 @@ def send_job(ctx: Context, job_id: str) -> None:
         job.enqueued_at = utcnow()
 
 
-def _job_out(job: Job) -> dict:
+def _job_out(s, job: Job) -> dict:
+    """A job as the API shows it; a dump's job with its flights' jobs (``children``)."""
+    from service import fanout
+
+    kids = fanout.children(s, job.id) if job.parent_id is None else []
+    waiting = job.state == "waiting"
+    progress = fanout.waiting_progress(kids) if waiting else job.progress
+    stages = fanout.merged_stages(job.stages, kids) if waiting else job.stages
     return {"job_id": job.id, "dump_id": job.dump_id, "kind": job.kind, "state": job.state,
-            "progress": round(float(job.progress), 4), "stage": job.stage,
-            "stages": dict(job.stages or {}), "config_version": job.config_version,
+            "parent_id": job.parent_id, "flight_id": job.flight_id,
+            "children": [fanout.child_out(k) for k in kids],
+            "progress": round(float(progress), 4), "stage": job.stage,
+            "stages": dict(stages or {}), "config_version": job.config_version,
             "flights": list(job.flights or []), "error": job.error,
             "warnings": list(job.warnings or []),
             "attempts": job.attempts, "processing_version": job.processing_version,
@@ -255,7 +267,7 @@ def _job_out(job: Job) -> dict:
 def job_status(ctx: Context, job_id: str) -> dict:
     """What a user sees of a job."""
     with session_scope(ctx.catalog) as s:
-        return _job_out(get_or_404(s, Job, job_id, "job"))
+        return _job_out(s, get_or_404(s, Job, job_id, "job"))
 
 
 def _paged(s, q, order, offset: int, limit: int) -> tuple[int, list]:
@@ -265,15 +277,16 @@ def _paged(s, q, order, offset: int, limit: int) -> tuple[int, list]:
 
 def list_jobs(ctx: Context, state: str | None = None, dump_id: str | None = None,
               limit: int = 100, offset: int = 0) -> dict:
-    """Jobs, newest first, filtered by state and dump; one page."""
-    q = select(Job)
+    """Dumps' jobs, newest first, filtered by state and dump; one page (each with its
+    flights' jobs)."""
+    q = select(Job).where(Job.parent_id.is_(None))
     if state:
         q = q.where(Job.state == state)
     if dump_id:
         q = q.where(Job.dump_id == dump_id)
     with session_scope(ctx.catalog) as s:
         total, jobs = _paged(s, q, (Job.created_at.desc(), Job.id), offset, limit)
-        out = [_job_out(j) for j in jobs]
+        out = [_job_out(s, j) for j in jobs]
     return {"jobs": out, **page(total, offset, out, limit)}
 
 
@@ -422,7 +435,7 @@ def discard_upload(path: Path) -> None:
 
 # ------------------------------------------------------------------------------ flights
 
-def _flight_out(fl: Flight, res: Result | None, job: Job | None, copies: list[str]) -> dict:
+def _flight_out(fl: Flight, res: Result | None, state: str | None, copies: list[str]) -> dict:
     return {"flight_id": fl.id, "source_flight_id": fl.source_flight_id,
             "dump_id": fl.dump_id, "aircraft": fl.aircraft,
             "date": fl.utc_start.date().isoformat(), "utc_start": fl.utc_start,
@@ -430,7 +443,7 @@ def _flight_out(fl: Flight, res: Result | None, job: Job | None, copies: list[st
             "lat_deg": fl.lat_deg, "lon_deg": fl.lon_deg,
             "group_id": fl.group_id, "primary": bool(fl.is_primary),
             "copies": [c for c in copies if c != fl.id],
-            "state": job.state if job else "queued",
+            "state": state or "queued",
             "processing_version": res.processing_version if res else None,
             "config_hash": res.config_hash if res else None,
             "products": list(res.products) if res else [],
@@ -474,18 +487,18 @@ def list_flights(ctx: Context, date_from: str | None = None, date_to: str | None
         q = q.where(Result.processing_version == processing_version)
     if not copies:
         q = q.where(Flight.is_primary == 1)
+    from service.fanout import flight_state
+
+    state_of = flight_state()
     if state is not None:
-        latest = (select(Job.state).where(Job.dump_id == Flight.dump_id)
-                  .order_by(Job.created_at.desc()).limit(1).scalar_subquery())
-        q = q.where(latest == state)
+        q = q.where(state_of == state)
+    q = q.add_columns(state_of.label("state"))
     with session_scope(ctx.catalog) as s:
         total = s.scalar(select(func.count()).select_from(q.subquery()))
         rows = s.execute(q.order_by(Flight.utc_start, Flight.id).offset(offset).limit(limit)
                          ).all()
-        jobs = _latest_jobs(s, {fl.dump_id for fl, _ in rows})
-        groups = copies_of(s, {fl.group_id for fl, _ in rows})
-    out = [_flight_out(fl, res, jobs.get(fl.dump_id), groups.get(fl.group_id, []))
-           for fl, res in rows]
+        groups = copies_of(s, {fl.group_id for fl, _, _ in rows})
+    out = [_flight_out(fl, res, st, groups.get(fl.group_id, [])) for fl, res, st in rows]
     return {"flights": out, **page(total, offset, out, limit)}
 
 
@@ -494,18 +507,10 @@ def flight_info(ctx: Context, flight_id: str) -> dict:
     with session_scope(ctx.catalog) as s:
         fl = get_or_404(s, Flight, flight_id, "flight")
         res = s.get(Result, fl.result_id) if fl.result_id is not None else None
-        job = _latest_jobs(s, {fl.dump_id}).get(fl.dump_id)
-        return _flight_out(fl, res, job, copies_of(s, {fl.group_id})[fl.group_id])
+        from service.fanout import flight_state
 
-
-def _latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
-    latest: dict[str, Job] = {}
-    if not dump_ids:
-        return latest
-    for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
-                         .order_by(Job.created_at)):
-        latest[job.dump_id] = job
-    return latest
+        state = s.scalar(select(flight_state()).where(Flight.id == fl.id))
+        return _flight_out(fl, res, state, copies_of(s, {fl.group_id})[fl.group_id])
 
 
 def current_result(ctx: Context, flight_id: str) -> Result:

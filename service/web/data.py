@@ -19,6 +19,7 @@ from sqlalchemy import func, select
 
 from service.catalog.db import session_scope
 from service.catalog.models import Flight, Job, Result, SoundingMatch
+from service.fanout import flight_state
 
 log = logging.getLogger(__name__)
 
@@ -178,39 +179,28 @@ def flight_page(catalog_url: str, cache: SummaryCache, *, date_from: dt.date | N
     order = [key.desc() if descending else key.asc(), Flight.id]
     with session_scope(catalog_url) as s:
         total = s.scalar(select(func.count()).select_from(Flight).where(*where))
-        rows = s.execute(select(Flight, Result).outerjoin(Result, Flight.result_id == Result.id)
+        rows = s.execute(select(Flight, Result, flight_state())
+                         .outerjoin(Result, Flight.result_id == Result.id)
                          .where(*where).order_by(*order)
                          .offset((page - 1) * per_page).limit(per_page)).all()
-        jobs = latest_jobs(s, {fl.dump_id for fl, _ in rows})
-        matches = best_matches(s, [fl.id for fl, _ in rows])
+        matches = best_matches(s, [fl.id for fl, _, _ in rows])
         aircraft_names = list(s.scalars(select(Flight.aircraft).distinct()
                                         .order_by(Flight.aircraft).limit(500)))
-    out = [_flight_row(fl, res, jobs.get(fl.dump_id), matches.get(fl.id), cache)
-           for fl, res in rows]
+    out = [_flight_row(fl, res, state, matches.get(fl.id), cache) for fl, res, state in rows]
     return {"rows": out, "total": total, "aircraft": aircraft_names}
 
 
-def _flight_row(fl: Flight, res: Result | None, job: Job | None, m: SoundingMatch | None,
+def _flight_row(fl: Flight, res: Result | None, state: str | None, m: SoundingMatch | None,
                 cache: SummaryCache) -> dict:
     summary = cache.get(res) if res is not None else None
     return {"flight_id": fl.id, "aircraft": fl.aircraft, "utc_start": fl.utc_start,
             "date": fl.utc_start.date().isoformat(),
             "duration_s": (fl.utc_end - fl.utc_start).total_seconds(),
             "products": list(res.products) if res else [],
-            "state": job.state if job else "queued",
+            "state": state or "queued",
             "health": summary.health["overall"] if summary else "unknown",
             "finding": summary.finding if summary else "not run",
             "sounding": m, "has_radiosonde": bool(res and "radiosonde" in res.documents)}
-
-
-def latest_jobs(s, dump_ids: set[str]) -> dict[str, Job]:
-    """The newest job of each dump."""
-    latest: dict[str, Job] = {}
-    if dump_ids:
-        for job in s.scalars(select(Job).where(Job.dump_id.in_(dump_ids))
-                             .order_by(Job.created_at)):
-            latest[job.dump_id] = job
-    return latest
 
 
 def best_matches(s, flight_ids: list[str]) -> dict[str, SoundingMatch]:
@@ -229,15 +219,21 @@ def job_page(catalog_url: str, page: int, per_page: int, cache: SummaryCache | N
              ) -> dict:
     """Newest jobs first, with the total; finished jobs with their results' warnings."""
     with session_scope(catalog_url) as s:
-        total = s.scalar(select(func.count()).select_from(Job))
-        jobs = list(s.scalars(select(Job).order_by(Job.created_at.desc(), Job.id)
+        top = select(Job).where(Job.parent_id.is_(None))  # a dump's job stands for its flights'
+        total = s.scalar(select(func.count()).select_from(top.subquery()))
+        jobs = list(s.scalars(top.order_by(Job.created_at.desc(), Job.id)
                               .offset((page - 1) * per_page).limit(per_page)))
         done = [j.id for j in jobs if j.state == "succeeded"]
-        results = list(s.scalars(select(Result).where(Result.job_id.in_(done)))) \
+        # A flight's result belongs to its flight's job: the page shows it on the dump's.
+        owner = {j: j for j in done}
+        if done:
+            owner.update(s.execute(select(Job.id, Job.parent_id)
+                                   .where(Job.parent_id.in_(done))).tuples().all())
+        results = list(s.scalars(select(Result).where(Result.job_id.in_(list(owner))))) \
             if done and cache is not None else []
     warned: dict[str, list[str]] = {}
     for res in results:
-        warned.setdefault(res.job_id, []).extend(
+        warned.setdefault(owner[res.job_id], []).extend(
             f"{res.flight_id} {w}" for w in cache.get(res).warnings)
     return {"rows": [job_view(j, warned.get(j.id, [])) for j in jobs], "total": total}
 
