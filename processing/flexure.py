@@ -580,24 +580,6 @@ def rigid_probe_accel(inp: FlexInputs, r: np.ndarray, v0: float) -> np.ndarray:
     return frames.mat_vec(frames.roll_matrix(np.full(inp.t.size, v0)), u)
 
 
-def bent_probe_accel(inp: FlexInputs, flex: pd.DataFrame) -> np.ndarray:
-    """Eq. 50 with the flexure product's bending (d, d', d'', probe roll dv) and no sensor
-    errors: what the probe senses on the wing as the filter estimates it (m/s^2). Where the
-    product has no estimate (the ground), the rigid wing's."""
-    tf = flex["gps_time_s"].to_numpy(float)
-
-    def at(col):
-        v = np.interp(inp.t, tf, flex[col].to_numpy(float), left=np.nan, right=np.nan)
-        return np.nan_to_num(v)
-
-    d, d1, d2, dv = at("d_m"), at("ddot_ms"), at("d2dot_ms2"), at("delta_v_rad")
-    nv = np.broadcast_to(inp.nv, inp.w.shape)
-    rr = inp.r[None, :] + d[:, None] * nv
-    u = (inp.f1 + d2[:, None] * nv + 2.0 * d1[:, None] * np.cross(inp.w, nv)
-         + np.cross(inp.wd, rr) + np.cross(inp.w, np.cross(inp.w, rr)))
-    return frames.mat_vec(frames.roll_matrix(inp.v0 + dv), u)
-
-
 def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
     """What the filter attributes to the probe triad at the mean specific force (m/s^2).
 

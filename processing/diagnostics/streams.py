@@ -121,26 +121,15 @@ def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
-def rigid_probe_residual(state, bent: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+def rigid_probe_residual(state) -> tuple[np.ndarray, np.ndarray] | None:
     """Times (s, at the sampling instant) and probe accelerometers minus what a rigid
-    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads.
-
-    ``bent``: minus what the probe senses on the wing the flexure product describes
-    (``flexure.bent_probe_accel``), when there is one. The tip rolls as the wing bends
-    (gamma d: 17 mrad per 0.1 m), which puts g gamma d into the y channel under the load
-    factor; left in, it hides the probe's timing and lever arm on a soft wing.
-    """
-    from processing.flexure import FlexOptions, bent_probe_accel, flex_inputs, rigid_probe_accel
+    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads."""
+    from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
 
     if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
         return None
     inp = flex_inputs(state, FlexOptions())
-    flex = state.products.get("flex") if bent else None
-    if flex is not None and all(c in flex for c in ("d_m", "ddot_ms", "d2dot_ms2",
-                                                     "delta_v_rad")):
-        r = inp.z - bent_probe_accel(inp, flex)
-    else:
-        r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
+    r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
     return inp.t[inp.ok], r[inp.ok]
 
 
@@ -329,9 +318,7 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
         pa = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_accel"))
         if pa is not None:
             out["probe_accel"] = pa
-    modelled = state.config.models("wing_flex") and "flex" in state.products
-    pr = rigid_probe_accel_stream(state, rigid_probe_residual(state, bent=True) if modelled
-                                  else rigid, fixed_std.get("probe_rigid"), "probe_rigid",
+    pr = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_rigid"), "probe_rigid",
                                   "xy", PROBE_RIGID_BAND_HZ)
     if pr is not None:
         if state.config.models("wing_flex"):
