@@ -59,6 +59,9 @@ class WingConfig:
 
     dihedral_deg: float = 6.5  # the starboard wing rises outboard by this much
     semi_span_m: float = 9.1  # root to tip; sets the tip roll per metre of bending
+    #: on the ground the wing droops below its flight shape by the bending per g times the
+    #: weight the lift does not carry (filter 2's baseline there); false: flight shape
+    parked_droop: bool = True
 
 
 @dataclass
@@ -161,8 +164,11 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         alpha_housing=_number(t, "alpha_housing", None, source, "temperature"),
     )
     w = data.get("wing", {})
+    droop = w.get("parked_droop", True)
+    if not isinstance(droop, bool):
+        raise ConfigError(f"{source}: [wing].parked_droop must be true or false, not {droop!r}")
     cfg.wing = WingConfig(**{k: _number(w, k, getattr(cfg.wing, k), source, "wing")
-                             for k in ("dihedral_deg", "semi_span_m")})
+                             for k in ("dihedral_deg", "semi_span_m")}, parked_droop=droop)
     if not (0.5 <= cfg.wing.semi_span_m <= 40.0) or abs(cfg.wing.dihedral_deg) > 20.0:
         raise ConfigError(f"{source}: [wing] semi_span_m must be 0.5-40 m and dihedral_deg "
                           f"within +-20 deg, not {cfg.wing.semi_span_m}, "

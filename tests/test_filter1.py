@@ -67,8 +67,23 @@ def cal(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cal_run(cal):
-    fwd = filter1.run_filter1(cal.inputs, cal.state.config)
+def cal_pass2(cal):
+    """The calibration flight's inputs and options as the navigation stage gives them to
+    pass 2: the antennas' bending velocity (tenths of a m/s on this wing) removed from the
+    GPS velocities at the delay the boards show, and the vertical flex allowance reduced to
+    what the removal leaves. Filter 2's fixes are left out, so filter 1 is tested alone."""
+    cfg = cal.state.config
+    opts = filter1.Filter1Options.from_config(cfg)
+    pass1 = filter1.run_filter1(cal.inputs, cfg, None, opts)
+    inputs, rep, _ = stage._antenna_flex(cal.state, cal.inputs, pass1, opts)
+    assert rep["applied"], rep
+    return inputs, stage._after_antenna_flex(opts, rep)
+
+
+@pytest.fixture(scope="module")
+def cal_run(cal, cal_pass2):
+    inputs, opts = cal_pass2
+    fwd = filter1.run_filter1(inputs, cal.state.config, None, opts)
     return fwd, smoother.smooth(fwd)
 
 
@@ -321,7 +336,7 @@ def test_innovations_consistent(cal_run):
         assert lo < np.std(z) < 1.3
 
 
-def test_extension_switches(cal, cal_run):
+def test_extension_switches(cal, cal_pass2, cal_run):
     """Each extension switched off moves the result the expected way (calibration flight);
     the bounds leave about a factor two of margin on the factors found when they were set
     (``validation.navigation`` prints the ablation's errors)."""
@@ -330,9 +345,10 @@ def test_extension_switches(cal, cal_run):
     base_turn = _turn_rms(fwd.innovations)
     base = _errors(fwd.table, cal.truth)
 
+    inputs, opts = cal_pass2
+
     def run(**kw):
-        return filter1.run_filter1(cal.inputs, cfg, None,
-                                   filter1.Filter1Options.from_config(cfg, **kw))
+        return filter1.run_filter1(inputs, cfg, None, dataclasses.replace(opts, **kw))
 
     # GPS lag off (no compensation): the IMU velocity is matched to a 70 ms old GPS one
     no_lag = run(gps_lag=False)

@@ -1,7 +1,7 @@
 """The wing-flexure filter (section 5) against the simulator's truth flexure.
 
 One simulated 'turbulence_leg' (strong boundary-layer turbulence, the simulator's 4 Hz
-bending mode and quasi-static bending with the load factor, 0.5 m/g) is shared by the
+bending mode and quasi-static bending with the load factor, 0.6 m/g) is shared by the
 tests. The truth
 trajectory stands in for the navigation product, which isolates the flexure filter from
 filter 1; one test runs on the raw IMU rates instead.

@@ -352,7 +352,7 @@ def test_turbulence_leg_wind_spectrum_and_flexure(turbulence):
         f, psd = welch(leg[col].to_numpy() - leg[col].mean(), fs=turbulence.rate_hz, nperseg=4096)
         assert _slope(f, psd, 0.5, 8.0) == pytest.approx(-5.0 / 3.0, abs=0.2)
         assert 0.7 < leg[col].std() < 1.3  # sigma 1 m/s below the inversion
-    # the wing bends 0.3 m per g of load; in this turbulence its tip moves at tenths of m/s
+    # the wing bends 0.6 m per g of load; in this turbulence its tip moves at tenths of m/s
     assert 0.2 < leg["flex_ddot_ms"].std() < 0.6
     assert abs(leg["flex_d_m"].mean()) < 0.01
     assert np.abs(df["height_m"][df["phase"] == 3] - 410.0).max() < 25.0

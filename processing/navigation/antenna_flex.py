@@ -26,6 +26,7 @@ import copy
 import logging
 
 import numpy as np
+import pandas as pd
 
 from processing import frames
 from processing.navigation.inputs import FilterInputs
@@ -146,14 +147,40 @@ def _flex_on(state, nav_table):
     return res, None
 
 
-def bent_baseline(flex_table, config):
+def ground_bending(t_s: np.ndarray, flex_table, k_load_m_per_g: float,
+                   adp: pd.DataFrame | None) -> np.ndarray:
+    """Probe bending (m, up) where the flexure filter gives none: on the ground.
+
+    There the lift carries only part of the weight, so the wing droops below its 1-g flight
+    shape by K (1 - L/W), with K the filter's bending per g and L/W the impact pressure
+    against its value at the filter's first (take-off) or last (landing) estimate, where the
+    lift carried the aircraft. Parked, that is the whole K: with 0.6 m/g and 6.5 deg of
+    dihedral the tip antennas sit 7 cm further out each. Zero without an ADP stream.
+    """
+    t_f = flex_table["gps_time_s"].to_numpy()
+    ok = np.isfinite(flex_table["d_m"].to_numpy())
+    out = np.zeros(t_s.size)
+    if adp is None or "q_pa" not in adp or len(adp) < 2 or not ok.any():
+        return out
+    ta, q = adp["gps_time_s"].to_numpy(float), np.nan_to_num(adp["q_pa"].to_numpy(float))
+    q_at = np.interp(t_s, ta, q)
+    for edge, ground in ((t_f[ok][0], t_s < t_f[ok][0]), (t_f[ok][-1], t_s > t_f[ok][-1])):
+        q_edge = float(np.interp(edge, ta, q))
+        if q_edge > 0.0 and ground.any():
+            lift = np.clip(q_at[ground] / q_edge, 0.0, 1.0)
+            out[ground] = k_load_m_per_g * (lift - 1.0)
+    return out
+
+
+def bent_baseline(flex_table, config, k_load_m_per_g: float = 0.0, adp=None):
     """The antenna baseline (gps2 - gps1, body axes, m) as the wing bends, as a function of
     time: each antenna moves by its share of the probe's bending along its wing's normal.
 
     Symmetric bending lifts both tips alike, so the baseline keeps its direction, but with
     dihedral the normals lean inboard and the baseline shortens by ``2 d sin G`` at the tips
     (11 cm for half a metre of bending): left out, that is over half an L1 cycle of double
-    difference on a long-baseline satellite pair, enough to fail the ambiguities in turns.
+    difference on a long-baseline satellite pair, enough to fail the ambiguities in turns,
+    or, with the parked droop (:func:`ground_bending`), on the ground where filter 2 starts.
     """
     t_f = flex_table["gps_time_s"].to_numpy()
     d = flex_table["d_m"].to_numpy()
@@ -169,8 +196,9 @@ def bent_baseline(flex_table, config):
     t_ok, d_ok = t_f[ok], d[ok]
 
     def at(t_s: np.ndarray) -> np.ndarray:
-        # No bending estimate on the ground: the baseline is the declared one there.
+        t_s = np.asarray(t_s, float)
         dp = np.interp(t_s, t_ok, d_ok, left=0.0, right=0.0)
+        dp += ground_bending(t_s, flex_table, k_load_m_per_g, adp)
         return r0[None, :] + dp[:, None] * move[None, :]
 
     return at
@@ -220,8 +248,10 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1):
            "probe_tip_velocity_rms_ms": res.report["tip_velocity_rms_ms"]}
     log.info("antenna flex removed", extra={"flight": state.flight.flight_id,
                                              "removed_rms_ms": removed})
-    baseline = bent_baseline(res.table, cfg)
+    k_load = res.report.get("k_load_m_per_g", 0.0) if cfg.wing.parked_droop else 0.0
+    baseline = bent_baseline(res.table, cfg, k_load, state.flight.streams.get("adp"))
     if baseline is not None:
+        rep["parked_droop_m_per_g"] = k_load
         ep_t = inputs.gps.t_s
         change = np.linalg.norm(baseline(ep_t), axis=1) - np.linalg.norm(baseline(ep_t[:1]),
                                                                           axis=1)[0]

@@ -98,10 +98,12 @@ class AircraftModel:
     roll_response_hz: float = 0.7
     pitch_yaw_response_hz: float = 1.0
     flex_frequency_hz: float = 4.0
-    flex_damping_ratio: float = 0.04
-    #: tip deflection per g of wing load: a J4100-class wing (9.1 m semi-span) bends a few
-    #: tenths of a metre in a 45 deg turn and droops about half a metre when parked
-    flex_gain_m_per_g: float = 0.3
+    #: structural damping (about 0.03) plus the aerodynamic damping of the wing's plunge,
+    #: rho V S CL_alpha / (4 m w), about 0.05 at 100 m/s for a J4100-class semi-span
+    flex_damping_ratio: float = 0.08
+    #: tip deflection per g of wing load: a J4100-class wing (9.1 m semi-span) bends a
+    #: quarter of a metre in a 45 deg turn and droops 0.6 m when parked
+    flex_gain_m_per_g: float = 0.6
     #: along-path distance keeps advancing on the ground so the turbulence evolves
     path_speed_floor_ms: float = 5.0
 
