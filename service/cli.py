@@ -79,7 +79,8 @@ def cmd_diagnose(args) -> int:
 
     soundings = [s for path in args.sounding for s in read_sounding(path)]
     for doc in diagnose(args.input, args.report, aircraft=args.aircraft,
-                        truth_dir=args.truth, alpha=args.alpha, soundings=soundings):
+                        truth_dir=args.truth, alpha=args.alpha, soundings=soundings,
+                        workers=args.workers):
         added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
         print(f"{doc['flight_id']}: {added or 'no effect added'}; "
               f"unexplained: {len(doc['unexplained'])} stream(s)")
@@ -253,6 +254,17 @@ def _add_service_commands(sub) -> None:
     r.set_defaults(func=cmd_reprocess)
 
 
+def _positive_int(text: str) -> int:
+    """An argument that must be a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"want a whole number, got {text!r}") from exc
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"want at least 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightmet", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="log progress (JSON lines)")
@@ -292,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("--truth", help="truth folder of a simulated drive (found by default)")
     dg.add_argument("--alpha", type=float, default=0.01,
                     help="false-alarm probability per iteration (default 0.01)")
+    dg.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                    help="processes probing the candidates of each iteration in parallel "
+                         "(default 1: serial; the diagnosis is the same)")
     dg.set_defaults(func=cmd_diagnose)
 
     ex = sub.add_parser("export", help="write one processed flight as a CF netCDF file")

@@ -579,7 +579,7 @@ def diagnose_or_record(ctx: Context, c: Claim, stages: Stages, ingested, outputs
     Returns whether the diagnosis was written."""
     try:
         diagnose_outputs(ingested, outputs, cfg, alpha=ctx.settings.diagnosis_alpha,
-                         soundings=soundings)
+                         soundings=soundings, workers=ctx.settings.diagnosis_workers)
     except DIAGNOSIS_FAULTS as exc:
         why = scrub_paths(f"{type(exc).__name__}: {exc}")
         log.warning("diagnosis failed; products kept", extra={"job_id": c.job_id,

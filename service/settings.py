@@ -62,6 +62,8 @@ class Settings(BaseSettings):
     diagnose: bool = Field(True, description="run the closed-loop diagnosis in every job")
     diagnosis_alpha: float = Field(0.01, gt=0.0, lt=1.0,
                                    description="false-alarm level of the diagnosis")
+    diagnosis_workers: int = Field(1, ge=1, description="processes probing the diagnosis' "
+                                   "candidates in parallel (1: serial; same diagnosis)")
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 

@@ -299,16 +299,17 @@ def _clean(obj):
 
 
 def diagnose_outputs(ingested, outputs, config: AircraftConfig, alpha: float = 0.01,
-                     soundings: list | None = None) -> list:
+                     soundings: list | None = None, workers: int = 1) -> list:
     """The loop on each flight that ``processing.pipeline.process`` wrote, into its folder
-    (``diagnosis.json``, ``report.html``, figures), as the worker job runs it."""
+    (``diagnosis.json``, ``report.html``, figures), as the worker job runs it; ``workers``:
+    processes that probe the candidates of an iteration (1: serial)."""
     by_id = {f.flight_id: f for f in ingested.flights}
     docs = []
     for out in outputs:
         flight = by_id.get(out.flight_id)
         if flight is not None:
             docs.append(diagnose_flight(flight, config, None, out.folder, alpha,
-                                        soundings=soundings))
+                                        soundings=soundings, workers=workers))
     return docs
 
 
