@@ -161,6 +161,33 @@ def test_parallel_probes_give_the_serial_diagnosis():
         json.dumps({k: docs[0][k] for k in keys}, sort_keys=True, default=str)
 
 
+def _toy_diagnosis_json(workers: int) -> str:
+    import json
+
+    d = closed_loop(ToyChain(toy_data(5, 0.08, 0.02)), ToyConfig(), toy_catalogue(),
+                    alpha=0.01, workers=workers)
+    return json.dumps({k: d[k] for k in ("iterations", "tested", "final_estimates",
+                                         "unexplained")}, sort_keys=True, default=str)
+
+
+def _in_daemon(conn) -> None:
+    conn.send(_toy_diagnosis_json(2))
+
+
+def test_parallel_probes_in_a_daemonic_process_run_serially():
+    """A Celery prefork pool process is daemonic and multiprocessing refuses it children:
+    asked for two workers there, the loop probes serially and gives the serial diagnosis."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_in_daemon, args=(child,), daemon=True)
+    proc.start()
+    got = parent.recv() if parent.poll(120) else None
+    proc.join(10)
+    assert proc.exitcode == 0 and got == _toy_diagnosis_json(1)
+
+
 def test_false_alarm_rate_on_clean_data_stays_within_alpha():
     """Clean toy flights over 30 seeds at alpha = 0.05: at most 5 false alarms (the
     binomial 99.5 % bound for 30 trials at p = 0.05 is 5)."""

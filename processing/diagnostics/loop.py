@@ -220,10 +220,16 @@ def probe_all(chain: Chain, config: Any, base: ChainRun, pending: list[Candidate
     With ``workers`` > 1 the candidates are probed in a pool of forked processes (each
     starts from the parent's chain, its stage cache included, and the results are the
     same as serial ones); the chain runs and stage executions they cost are added to the
-    parent chain's counters. Where fork is not available the probes run serially.
+    parent chain's counters. Where fork is not available, or in a daemonic process (a
+    Celery prefork pool process: multiprocessing refuses it children), the probes run
+    serially.
     """
     global _FORKED
     n = min(int(workers), len(pending))
+    if n > 1 and multiprocessing.current_process().daemon:
+        log.warning("probes run serially: a daemonic process may not start probe workers",
+                    extra={"workers": n, "process_name": multiprocessing.current_process().name})
+        n = 1
     if n <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return [(c, *probe(chain, config, base, c)) for c in pending]
     _FORKED = (chain, config, base, pending)
