@@ -63,7 +63,8 @@ class Settings(BaseSettings):
     diagnosis_alpha: float = Field(0.01, gt=0.0, lt=1.0,
                                    description="false-alarm level of the diagnosis")
     diagnosis_workers: int = Field(1, ge=1, description="processes probing the diagnosis' "
-                                   "candidates in parallel (1: serial; same diagnosis)")
+                                   "candidates in parallel (1: serial; same diagnosis; "
+                                   "serial in a daemonic Celery pool process)")
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 
