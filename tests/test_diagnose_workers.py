@@ -63,3 +63,24 @@ def test_diagnose_outputs_hands_workers_to_each_flight(monkeypatch, tmp_path):
     outputs = [SimpleNamespace(flight_id="F1", folder=Path(tmp_path))]
     run.diagnose_outputs(ingested, outputs, None, workers=2)
     assert [c["workers"] for c in calls] == [2]
+
+
+def test_flightmet_diagnose_with_two_workers_gives_the_serial_diagnosis(tmp_path):
+    """A short simulated flight with its GPS lag left out: ``flightmet diagnose --workers 2``
+    writes the diagnosis the serial loop writes (iterations, tests, estimates, what stays
+    unexplained, the final model)."""
+    import json
+
+    from processing.simulation.run import simulate
+
+    fid = simulate("short", 8, tmp_path, {"gps_lag": 90.0}, ["gps_lag"])["flights"][0][
+        "flight_id"]
+    args = [str(tmp_path / "drive"), "--aircraft", str(tmp_path / "aircraft.toml")]
+    docs = {}
+    for w in (1, 2):
+        assert cli.main(["diagnose", *args, "--report", str(tmp_path / f"w{w}"),
+                         "--workers", str(w)]) == 0
+        docs[w] = json.loads((tmp_path / f"w{w}" / fid / "diagnosis.json").read_text())
+    keys = ("iterations", "tested", "final_estimates", "unexplained", "final_model")
+    assert [it["effect"] for it in docs[2]["iterations"]][:1] == ["gps_lag"]
+    assert {k: docs[2].get(k) for k in keys} == {k: docs[1].get(k) for k in keys}
