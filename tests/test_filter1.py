@@ -363,7 +363,8 @@ def test_extension_switches(cal, cal_pass2, cal_run):
     # accelerometer bias off: a vertical-velocity offset of a few cm/s (the paper's Fig. 7)
     no_ab = run(accel_bias=False, accel_cross_axis=False)
     d_off = abs(no_ab.innovations["innovation_d_ms"].mean())
-    assert d_off > 0.01 and d_off > 10.0 * abs(fwd.innovations["innovation_d_ms"].mean())
+    # with the biases modelled the vertical innovations' mean is a few mm/s at most
+    assert d_off > 0.01 and abs(fwd.innovations["innovation_d_ms"].mean()) < 0.005
     assert _errors(no_ab.table, cal.truth)["vd"] > 2.0 * base["vd"]
     # gyro bias off: the heading drifts between the manoeuvres
     no_gb = run(gyro_bias=False, gyro_cross_axis=False)

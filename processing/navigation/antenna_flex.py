@@ -172,7 +172,8 @@ def ground_bending(t_s: np.ndarray, flex_table, k_load_m_per_g: float,
     return out
 
 
-def bent_baseline(flex_table, config, k_load_m_per_g: float = 0.0, adp=None):
+def bent_baseline(flex_table, config, k_load_m_per_g: float = 0.0, adp=None,
+                  gain: float = 1.0):
     """The antenna baseline (gps2 - gps1, body axes, m) as the wing bends, as a function of
     time: each antenna moves by its share of the probe's bending along its wing's normal.
 
@@ -181,6 +182,7 @@ def bent_baseline(flex_table, config, k_load_m_per_g: float = 0.0, adp=None):
     (11 cm for half a metre of bending): left out, that is over half an L1 cycle of double
     difference on a long-baseline satellite pair, enough to fail the ambiguities in turns,
     or, with the parked droop (:func:`ground_bending`), on the ground where filter 2 starts.
+    ``gain`` scales the bending the span shape carries from the probe to the antennas.
     """
     t_f = flex_table["gps_time_s"].to_numpy()
     d = flex_table["d_m"].to_numpy()
@@ -199,7 +201,7 @@ def bent_baseline(flex_table, config, k_load_m_per_g: float = 0.0, adp=None):
         t_s = np.asarray(t_s, float)
         dp = np.interp(t_s, t_ok, d_ok, left=0.0, right=0.0)
         dp += ground_bending(t_s, flex_table, k_load_m_per_g, adp)
-        return r0[None, :] + dp[:, None] * move[None, :]
+        return r0[None, :] + gain * dp[:, None] * move[None, :]
 
     return at
 
@@ -226,8 +228,11 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1):
     tf, ddf = t_f[ok], dd[ok]
     timing = bending_delay(inputs, table, tf, ddf, cfg, lag)
     delay = timing["delay_s"] if timing["used"] else lag
+    # The boards' own view of the bending also says how much of the probe's reaches the
+    # antennas, which the static span shape only approximates.
+    gain = timing["gain"] if timing["used"] else 1.0
     t_imu = inputs.gps.t_s - delay
-    d_probe = np.interp(t_imu, tf, ddf, left=0.0, right=0.0)
+    d_probe = gain * np.interp(t_imu, tf, ddf, left=0.0, right=0.0)
     # No bending on the ground (the flexure filter runs in the air only).
     d_probe[(t_imu < tf[0]) | (t_imu > tf[-1])] = 0.0
     c_nb = _attitude_at(table, t_imu)
@@ -244,12 +249,12 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1):
     rep = {"applied": True, "timing": timing, "shape_ratio_antenna_to_probe":
            [span_shape(p[1], cfg.wing.semi_span_m) / probe_shape for p in (cfg.gps1_m,
                                                                              cfg.gps2_m)],
-           "vertical_velocity_removed_rms_ms": removed,
+           "vertical_velocity_removed_rms_ms": removed, "bending_gain_applied": gain,
            "probe_tip_velocity_rms_ms": res.report["tip_velocity_rms_ms"]}
     log.info("antenna flex removed", extra={"flight": state.flight.flight_id,
                                              "removed_rms_ms": removed})
     k_load = res.report.get("k_load_m_per_g", 0.0) if cfg.wing.parked_droop else 0.0
-    baseline = bent_baseline(res.table, cfg, k_load, state.flight.streams.get("adp"))
+    baseline = bent_baseline(res.table, cfg, k_load, state.flight.streams.get("adp"), gain)
     if baseline is not None:
         rep["parked_droop_m_per_g"] = k_load
         ep_t = inputs.gps.t_s
