@@ -9,6 +9,12 @@ turbulence and a mesoscale vertical motion drawn per seed; ``--nominal`` for the
 processes), and prints the 20 Hz wind error RMS in level flight, in the orbits per
 bank class (15/30/45 deg) and in the vertical, next to the CPM's real-time wind (the
 "before"), with the issue's targets.
+
+The declared flow-angle offsets carry calibration errors of tenths of a degree (0.1 deg of
+sideslip is 0.16 m/s of cross-track wind at 90 m/s), which is what a calibration flight is
+flown to remove: the second table (``--no-calibrate`` to skip it) is the same flight after
+``flightmet diagnose`` with the probe's alpha and beta offsets left to the closed loop
+(``[model]`` without them), its estimates added to the declared a0/b0, processed again.
 """
 
 from __future__ import annotations
@@ -57,6 +63,8 @@ def main() -> None:
     ap.add_argument("--scenario", default="calibration")
     ap.add_argument("--nominal", action="store_true",
                     help="the simulator's nominal processes instead of a mismatch variant")
+    ap.add_argument("--no-calibrate", action="store_true",
+                    help="skip the table after the loop's flow-angle calibration")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="flightmet-wind-") as tmp:
         tmp = Path(tmp)
@@ -68,11 +76,12 @@ def main() -> None:
         truth = pd.read_parquet(tmp / "truth" / fid / "trajectory.parquet")
         bank = pd.read_parquet(tmp / "truth" / fid / "bank_class.parquet")
         bank_c = np.interp(truth["gps_time_s"], bank["gps_time_s"], bank["bank_class_deg"])
-        wind = pd.read_parquet(out.folder / "wind.parquet")
-        good = (wind["qc_flags"].to_numpy() & 0b111111) == 0
-        w = wind[good]
-        ours = errors(w["gps_time_s"].to_numpy(), w["u_ms"].to_numpy(), w["v_ms"].to_numpy(),
-                      w["w_ms"].to_numpy(), truth, bank_c, truth["phase"].to_numpy())
+        ours = _wind_errors(out.folder / "wind.parquet", truth, bank_c)
+        calibrated, found = None, None
+        if not args.no_calibrate:
+            found, toml = calibrate_flow_angles(tmp, tmp / "aircraft.toml")
+            out2 = process(tmp / "drive", tmp / "out_calibrated", aircraft=toml)[0]
+            calibrated = _wind_errors(out2.folder / "wind.parquet", truth, bank_c)
         from processing.ingest.flights import ingest
 
         cpm = ingest(tmp / "drive").flights[0].streams["cpm"]
@@ -91,6 +100,46 @@ def main() -> None:
             tv += f", w <= {TARGETS['vertical']}"
         print(f"| {k} | {before[k][0]:.3f} | {ours[k][0]:.3f} | {before[k][1]:.3f} | "
               f"{ours[k][1]:.3f} | {tv} |")
+    if calibrated is not None:
+        print(f"\nafter flightmet diagnose with the flow-angle offsets left to the loop "
+              f"(found: {found or 'nothing'}):")
+        print("| part | flightmet horizontal | flightmet vertical |")
+        print("|---|---|---|")
+        for k, (h, v) in calibrated.items():
+            print(f"| {k} | {h:.3f} | {v:.3f} |")
+
+
+def _wind_errors(path: Path, truth: pd.DataFrame, bank_c: np.ndarray) -> dict:
+    """``errors`` of a wind product's good samples."""
+    wind = pd.read_parquet(path)
+    w = wind[(wind["qc_flags"].to_numpy() & 0b111111) == 0]
+    return errors(w["gps_time_s"].to_numpy(), w["u_ms"].to_numpy(), w["v_ms"].to_numpy(),
+                  w["w_ms"].to_numpy(), truth, bank_c, truth["phase"].to_numpy())
+
+
+def calibrate_flow_angles(work: Path, aircraft: Path) -> tuple[dict, Path]:
+    """The closed loop on the flight with the probe's offsets not in ``[model]``; returns
+    what it found and an aircraft.toml with the estimates added to the declared a0/b0."""
+    import tomllib
+
+    import tomli_w
+
+    from processing.diagnostics.run import diagnose
+
+    data = tomllib.loads(aircraft.read_text())
+    for name in ("probe_alpha_offset", "probe_beta_offset"):
+        data.setdefault("model", {})[name] = False
+    left = work / "aircraft_offsets_unknown.toml"
+    left.write_text(tomli_w.dumps(data))
+    doc = diagnose(work / "drive", work / "diagnosis", aircraft=left, alpha=0.01)[0]
+    found = {k: v["deg"] for k, v in doc.get("final_estimates", {}).items()
+             if k in ("probe_alpha_offset", "probe_beta_offset")}
+    for name, key in (("probe_alpha_offset", "a0_deg"), ("probe_beta_offset", "b0_deg")):
+        data["probe"][key] = float(data["probe"].get(key, 0.0)) + found.get(name, 0.0)
+        data["model"][name] = True
+    out = work / "aircraft_calibrated.toml"
+    out.write_text(tomli_w.dumps(data))
+    return found, out
 
 
 if __name__ == "__main__":
