@@ -448,6 +448,30 @@ def test_an_effect_whose_stage_degrades_when_added_is_not_added(tmp_path):
         "diverged), so it was not added")
 
 
+class RepairableToyChain(ToyChain):
+    """The toy whose stage degrades while the lag is missing from the model."""
+
+    def run(self, config, changed=None):
+        out = super().run(config, changed)
+        if "lag" not in config.model:
+            out.degraded = {"velocity": "toy stage degraded (fixes lost to outliers)"}
+        return out
+
+
+def test_an_effect_whose_absence_degrades_the_stage_is_found_on_the_fallback(tmp_path):
+    """The stage degrades because the 70 ms lag is missing (as a 200 deg/h gyro bias left
+    out breaks filter 2's fixes): switching the lag on brings the stage back, so it is
+    tested on the degraded stream, found and added, and the iteration says what it
+    repaired. The toy whose stage stays degraded whatever the model adds nothing (above)."""
+    chain = RepairableToyChain(toy_data(1, 0.07, 0.0))
+    doc = diagnose_flight(SimpleNamespace(flight_id="toy"), ToyConfig(), None, tmp_path,
+                          candidates=toy_catalogue()[:1], chain=chain)
+    assert [i["effect"] for i in doc["iterations"]] == ["lag"]
+    assert doc["iterations"][0]["repaired"] == ["velocity"]
+    assert doc["iterations"][0]["parameters"]["ms"] == pytest.approx(70.0, abs=10.0)
+    assert doc["degraded"] == []
+
+
 def test_motion_a_stream_carries_by_construction_is_not_unexplained():
     """A stream whose meta names a motion as expected (the rigid-wing probe residual follows
     the load factor where the wing's bending is modelled) is not listed for it."""

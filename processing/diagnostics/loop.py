@@ -24,7 +24,8 @@ Per iteration:
    component, band, manoeuvre, the aircraft motion it follows), and the candidates whose
    streams ask for different values of them (the nearest catalogued effect, with the
    disagreement stated). Streams of a stage that reports itself degraded are neither tested
-   nor listed as unexplained: they are listed under ``degraded``.
+   nor listed as unexplained: they are listed under ``degraded``, unless a state effect,
+   switched on, brings the stage back (:func:`repair_probes`): then it is tested there.
 """
 
 from __future__ import annotations
@@ -247,6 +248,38 @@ def probe_all(chain: Chain, config: Any, base: ChainRun, pending: list[Candidate
     return [(c, res, sens) for c, (res, sens, _) in zip(pending, out, strict=True)]
 
 
+def repair_probes(chain: Chain, config: Any, base: ChainRun, pending: list[Candidate],
+                  probed: set[str]) -> list[tuple]:
+    """Candidates whose every stream is degraded, tested on those streams when adding the
+    effect brings the stage back: (candidate, result, sensitivity, streams repaired).
+
+    A stage that degrades because an effect is missing (a 200 deg/h gyro bias left out
+    breaks filter 2's fixes) hides the very residuals that would show the effect. The
+    fallback's own residuals (filter 1's innovations without fixes) are still evidence of
+    filter 1's model, so a state effect (not a value added) is probed on them, but only
+    when switching it on makes the degraded stage ok: a stage that fails for reasons of its
+    own is repaired by nothing, and nothing is added for it.
+    """
+    out = []
+    for cand in pending:
+        hidden = [s for s in cand.streams if s in base.degraded]
+        if cand.name in probed or cand.value_added or not hidden:
+            continue
+        on = cand.prepare(config) if cand.prepare is not None else \
+            cand.add(config, dict.fromkeys(cand.parameters, 0.0))
+        run_on = chain.run(on, changed=cand.name)
+        repaired = [s for s in hidden if s not in run_on.degraded]
+        chain.run(config, changed=cand.name)
+        if not repaired or any(s not in base.degraded for s in run_on.degraded):
+            continue
+        open_base = copy.copy(base)
+        open_base.degraded = {k: v for k, v in base.degraded.items() if k not in repaired}
+        res, sens = probe(chain, config, open_base, cand)
+        if res is not None:
+            out.append((cand, res, sens, repaired))
+    return out
+
+
 def _rss(run: ChainRun, streams: list[str]) -> float:
     """Sum of squared normalised residuals over a candidate's streams."""
     return float(sum(np.nansum(run.streams[n].normalised[run.streams[n].valid()] ** 2)
@@ -428,6 +461,12 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         for cand, res, sens in probe_all(pchain, config, pbase, pending, workers):
             if res is not None:
                 results.append((cand, res, sens))
+        repairs = {}
+        if pbase.degraded:
+            for cand, res, sens, fixed in repair_probes(pchain, config, pbase, pending,
+                                                        {c.name for c, _, _ in results}):
+                results.append((cand, res, sens))
+                repairs[cand.name] = fixed
         threshold = alpha / max(len(pending), 1)
         ranked = sorted(results, key=lambda r: -r[1].explained_rss)
         tested_log.append([{"effect": c.name, "statistic": r.statistic, "p_value": r.p_value,
@@ -437,7 +476,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                             "range": c.range_text(),
                             "beyond_negligible_p": c.margin_p_value(r),
                             "by_stream": r.by_stream,
-                            "disagreement": disagreement(r.by_stream)}
+                            "disagreement": disagreement(r.by_stream),
+                            **({"repairs": repairs[c.name]} if c.name in repairs else {})}
                            for c, r, _ in ranked])
         # The negligible size is tested on the refined estimate (below): the first
         # Gauss-Newton step, taken at zero, can fall far short of a large effect (a 70 ms
@@ -454,7 +494,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         for k, (cand, res, sens) in enumerate(significant):
             new_config, new_run, res = refine(pchain, config, cand, res)
             broke = {s: why for s, why in new_run.degraded.items()
-                     if s not in pbase.degraded and s in cand.streams}
+                     if s in cand.streams and (s not in pbase.degraded
+                                               or s in repairs.get(cand.name, []))}
             if broke:
                 # With the effect in the model the stage that makes its own evidence reports
                 # itself degraded: what the effect would give is not there, so not added.
@@ -514,6 +555,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
             "streams": cand.streams,
             "re_estimated": changes,
+            # degraded streams that this effect brought back (tested on their fallback)
+            "repaired": repairs.get(cand.name, []),
             # the streams' own estimates, when they differ: the structure is not all this
             "disagreement": disagreement(res.by_stream),
         })
