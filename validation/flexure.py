@@ -164,6 +164,35 @@ def main() -> None:
     if args.plots:
         for p in write_plots(doc, args.plots):
             print(f"plot: {p}")
+    print_wing(args.seed, args.wing_flex, not args.nominal)
+
+
+def print_wing(seed: int, gain: float, mismatch: bool) -> None:
+    """The simulated wing's tip (truth) per scenario: RMS over the record (take-off and
+    landing rolls and the parked droop included), from lift-off to touchdown, in the air
+    (TAS > 40 m/s), and its bending velocity RMS in the air, beside the paper's figures."""
+    from processing.simulation.mismatch import draw_mismatch
+    from processing.simulation.scenarios import make_truth
+
+    print(f"simulated wing (truth, wing_flex {gain:g}; paper: tip RMS 23 cm over a flight, "
+          f"0.25 m/s of vertical velocity removed):")
+    print("| scenario | tip RMS record | lift-off to touchdown | airborne | max airborne | "
+          "tip velocity RMS airborne |")
+    print("|---|---|---|---|---|---|")
+    for name in ("short", "calibration", "turbulence_leg", "sonde_descent"):
+        tr = make_truth(name, seed, mismatch=draw_mismatch(seed) if mismatch else None)
+        tab = tr.table
+        d, dd = gain * tab["flex_d_m"].to_numpy(), gain * tab["flex_ddot_ms"].to_numpy()
+        t = tab["gps_time_s"].to_numpy() - tab["gps_time_s"].iloc[0]
+        ev = tr.meta["events"]
+        air = tab["tas_ms"].to_numpy() > 40.0
+        up = (t >= ev.get("liftoff_s", 0.0)) & (t <= ev.get("touchdown_s", t[-1]))
+
+        def rms(x):
+            return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+        print(f"| {name} | {100 * rms(d):.1f} cm | {100 * rms(d[up]):.1f} cm | "
+              f"{100 * rms(d[air]):.1f} cm | {100 * np.abs(d[air]).max():.1f} cm | "
+              f"{rms(dd[air]):.3f} m/s |")
 
 
 if __name__ == "__main__":
