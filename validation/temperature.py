@@ -9,7 +9,10 @@ turbulence and the declared constants drawn per seed; ``--nominal`` for the nomi
 ingest decodes it, the temperature stage and the radiosonde stage run with the
 aircraft.toml the simulator declares (thermistor constant, recovery factor and housing
 parameters as a user knows them, with their calibration errors, or no housing parameters),
-and the results are compared with the truth tables. Printed:
+and the results are compared with the truth tables; the descent flight is also processed
+with the installation's values from the calibration flight (lambda_e and alpha estimated
+there, the recovery factor from the closed loop), as a user carries a calibration over to
+the next flights (``--no-calibrate`` skips it). Printed:
 
 * static temperature error RMS against the truth, level flight and climbs/descents,
   corrected and uncorrected ('calibration' and 'sonde_descent');
@@ -25,6 +28,7 @@ import argparse
 import dataclasses
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +42,7 @@ from processing.simulation.run import simulate
 from processing.soundings import read_sounding
 from processing.temperature.product import QC_BAD, QC_FILTER_EDGE, QC_SETTLING, TemperatureOptions
 from processing.temperature.product import temperature_stage as run_temperature
+from validation.calibration_flight import loop_calibration, write_toml
 
 TRUE_LAMBDA_E, TRUE_ALPHA = 0.0155, 0.369
 PAPER = {"before": (-0.34, 0.53), "after": (-0.02, 0.43)}
@@ -89,7 +94,7 @@ def _print_errors(title: str, errors: dict) -> None:
               f"uncorrected {e['uncorrected']:.3f} degC")
 
 
-def calibration(seed: int, work: Path, mismatch: bool) -> None:
+def calibration(seed: int, work: Path, mismatch: bool) -> dict:
     print(f"'calibration' seed {seed}: lambda_e, alpha estimated (true {TRUE_LAMBDA_E} 1/s, "
           f"{TRUE_ALPHA})")
     state, truth_dir = _flight("calibration", seed, work, estimate=True, mismatch=mismatch)
@@ -110,15 +115,45 @@ def calibration(seed: int, work: Path, mismatch: bool) -> None:
           f"{rep['band']['cutoff_hz']} Hz), white-noise gain {noise['gain']:.2f}: "
           + ", ".join(f"{k} {noise['input_rms_c'][k]:.4f} -> {v:.4f}"
                       for k, v in noise["output_rms_c"].items()) + " degC")
+    return {"lambda_e": rep["lambda_e"], "alpha_housing": rep["alpha"],
+            "folder": work / f"calibration_{seed}"}
 
 
-def sonde(seed: int, work: Path, mismatch: bool) -> None:
+def recovery_from_the_loop(cal: dict) -> float:
+    """The recovery factor the closed loop gives on the calibration flight (housing
+    parameters estimated there too, not declared): the declared value plus its estimate."""
+    folder = cal["folder"]
+    data = tomllib.loads((folder / "aircraft.toml").read_text())
+    declared = data["temperature"]["recovery"]
+    for key in ("lambda_e", "alpha_housing"):
+        data["temperature"].pop(key, None)
+    toml = write_toml(data, folder / "aircraft_housing_estimated.toml")
+    found, tables = loop_calibration(folder, toml, ["recovery_factor"])
+    recovery = tables["temperature"]["recovery"]
+    print(f"  closed loop on the calibration flight, recovery factor left to it: declared "
+          f"{declared:.4f}, found {found or 'nothing'}, so {recovery:.4f} (true 0.70)")
+    return recovery
+
+
+def sonde(seed: int, work: Path, mismatch: bool, installation: dict | None = None) -> None:
+    """The descent flight as declared and, with ``installation``, with the calibration
+    flight's housing parameters and recovery factor instead of the declared ones."""
     state, truth_dir = _flight("sonde_descent", seed, work, estimate=False, mismatch=mismatch)
     t = state.config.temperature
     print(f"'sonde_descent' seed {seed}: declared lambda_e {t.lambda_e:.5f} 1/s, alpha "
-          f"{t.alpha_housing:.4f} (true {TRUE_LAMBDA_E}, {TRUE_ALPHA})")
+          f"{t.alpha_housing:.4f}, recovery {t.recovery:.4f} (true {TRUE_LAMBDA_E}, "
+          f"{TRUE_ALPHA}, 0.70)")
     run_temperature(state)
     _print_errors("sonde_descent", _errors(state, truth_dir))
+    if installation is not None:
+        calibrated = FlightState(state.flight, dataclasses.replace(
+            state.config, temperature=dataclasses.replace(t, **installation)),
+            state.soundings)
+        run_temperature(calibrated)
+        _print_errors("sonde_descent with the calibration flight's lambda_e "
+                      f"{installation['lambda_e']:.5f}, alpha "
+                      f"{installation['alpha_housing']:.4f}, recovery "
+                      f"{installation['recovery']:.4f}", _errors(calibrated, truth_dir))
     radiosonde_stage(state, max_distance_km=MATCH_KM)
     doc = state.documents.get("radiosonde")
     if doc is None:
@@ -143,11 +178,17 @@ def main(argv=None) -> None:
     ap.add_argument("--seed-sonde", type=int, default=1)
     ap.add_argument("--nominal", action="store_true",
                     help="the simulator's nominal processes instead of a mismatch variant")
+    ap.add_argument("--no-calibrate", action="store_true",
+                    help="skip the descent flight with the calibration flight's values")
     args = ap.parse_args(argv)
     print("variant:", "nominal" if args.nominal else "mismatch")
     with tempfile.TemporaryDirectory(prefix="flightmet-temperature-") as tmp:
-        calibration(args.seed_calibration, Path(tmp), not args.nominal)
-        sonde(args.seed_sonde, Path(tmp), not args.nominal)
+        cal = calibration(args.seed_calibration, Path(tmp), not args.nominal)
+        installation = None
+        if not args.no_calibrate:
+            installation = {"lambda_e": cal["lambda_e"], "alpha_housing": cal["alpha_housing"],
+                            "recovery": recovery_from_the_loop(cal)}
+        sonde(args.seed_sonde, Path(tmp), not args.nominal, installation)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ import pandas as pd
 
 from processing.pipeline import process
 from processing.simulation.run import simulate
+from validation.calibration_flight import loop_calibration, write_toml
 
 TARGETS = {"level": 0.15, "orbit_45": 0.30, "vertical": 0.10}
 
@@ -79,7 +80,9 @@ def main() -> None:
         ours = _wind_errors(out.folder / "wind.parquet", truth, bank_c)
         calibrated, found = None, None
         if not args.no_calibrate:
-            found, toml = calibrate_flow_angles(tmp, tmp / "aircraft.toml")
+            found, data = loop_calibration(tmp, tmp / "aircraft.toml",
+                                           ["probe_alpha_offset", "probe_beta_offset"])
+            toml = write_toml(data, tmp / "aircraft_calibrated.toml")
             out2 = process(tmp / "drive", tmp / "out_calibrated", aircraft=toml)[0]
             calibrated = _wind_errors(out2.folder / "wind.parquet", truth, bank_c)
         from processing.ingest.flights import ingest
@@ -101,8 +104,9 @@ def main() -> None:
         print(f"| {k} | {before[k][0]:.3f} | {ours[k][0]:.3f} | {before[k][1]:.3f} | "
               f"{ours[k][1]:.3f} | {tv} |")
     if calibrated is not None:
+        found = {k: round(v["deg"], 3) for k, v in found.items()}
         print(f"\nafter flightmet diagnose with the flow-angle offsets left to the loop "
-              f"(found: {found or 'nothing'}):")
+              f"(found, deg: {found or 'nothing'}):")
         print("| part | flightmet horizontal | flightmet vertical |")
         print("|---|---|---|")
         for k, (h, v) in calibrated.items():
@@ -115,31 +119,6 @@ def _wind_errors(path: Path, truth: pd.DataFrame, bank_c: np.ndarray) -> dict:
     w = wind[(wind["qc_flags"].to_numpy() & 0b111111) == 0]
     return errors(w["gps_time_s"].to_numpy(), w["u_ms"].to_numpy(), w["v_ms"].to_numpy(),
                   w["w_ms"].to_numpy(), truth, bank_c, truth["phase"].to_numpy())
-
-
-def calibrate_flow_angles(work: Path, aircraft: Path) -> tuple[dict, Path]:
-    """The closed loop on the flight with the probe's offsets not in ``[model]``; returns
-    what it found and an aircraft.toml with the estimates added to the declared a0/b0."""
-    import tomllib
-
-    import tomli_w
-
-    from processing.diagnostics.run import diagnose
-
-    data = tomllib.loads(aircraft.read_text())
-    for name in ("probe_alpha_offset", "probe_beta_offset"):
-        data.setdefault("model", {})[name] = False
-    left = work / "aircraft_offsets_unknown.toml"
-    left.write_text(tomli_w.dumps(data))
-    doc = diagnose(work / "drive", work / "diagnosis", aircraft=left, alpha=0.01)[0]
-    found = {k: v["deg"] for k, v in doc.get("final_estimates", {}).items()
-             if k in ("probe_alpha_offset", "probe_beta_offset")}
-    for name, key in (("probe_alpha_offset", "a0_deg"), ("probe_beta_offset", "b0_deg")):
-        data["probe"][key] = float(data["probe"].get(key, 0.0)) + found.get(name, 0.0)
-        data["model"][name] = True
-    out = work / "aircraft_calibrated.toml"
-    out.write_text(tomli_w.dumps(data))
-    return found, out
 
 
 if __name__ == "__main__":
