@@ -513,8 +513,12 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                                    "beyond_negligible_p": beyond})
                 pchain.run(config, changed=cand.name)
                 continue
-            at_bound = any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
-                           for p, b in cand.bounds.items())
+            # A value added is the refined estimate, so one at the edge of its range is not
+            # this effect. An effect added as filter states is estimated by the filter once
+            # in the model: its Gauss-Newton steps through the whole chain (six confounded
+            # gyro cross-axis angles) may run to an edge the filter's estimate never nears.
+            at_bound = cand.value_added and any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
+                                                for p, b in cand.bounds.items())
             if not at_bound:
                 added = (k, cand, res, sens, new_config, new_run)
                 break
@@ -557,6 +561,11 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "re_estimated": changes,
             # degraded streams that this effect brought back (tested on their fallback)
             "repaired": repairs.get(cand.name, []),
+            **({"estimate_note": "the Gauss-Newton estimate through the chain reached the "
+                                 "edge of the plausible range; the effect is in the model "
+                                 "as filter states, whose own estimate is in_model_estimate"}
+               if any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
+                      for p, b in cand.bounds.items()) else {}),
             # the streams' own estimates, when they differ: the structure is not all this
             "disagreement": disagreement(res.by_stream),
         })
