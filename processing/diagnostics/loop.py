@@ -110,6 +110,10 @@ class Candidate:
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
 
+    def at_bound(self, values: dict) -> bool:
+        """Some parameter at the edge of its plausible range."""
+        return any(abs(values.get(k, 0.0)) >= 0.999 * b for k, b in self.bounds.items())
+
     def range_text(self) -> str:
         """The plausible range and where it comes from, for the report."""
         rng = ", ".join(f"|{k}| <= {b:g}" for k, b in self.bounds.items())
@@ -517,8 +521,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             # this effect. An effect added as filter states is estimated by the filter once
             # in the model: its Gauss-Newton steps through the whole chain (six confounded
             # gyro cross-axis angles) may run to an edge the filter's estimate never nears.
-            at_bound = cand.value_added and any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
-                                                for p, b in cand.bounds.items())
+            at_bound = cand.value_added and cand.at_bound(res.parameters)
             if not at_bound:
                 added = (k, cand, res, sens, new_config, new_run)
                 break
@@ -564,8 +567,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             **({"estimate_note": "the Gauss-Newton estimate through the chain reached the "
                                  "edge of the plausible range; the effect is in the model "
                                  "as filter states, whose own estimate is in_model_estimate"}
-               if any(abs(res.parameters.get(p, 0.0)) >= 0.999 * b
-                      for p, b in cand.bounds.items()) else {}),
+               if cand.at_bound(res.parameters) else {}),
             # the streams' own estimates, when they differ: the structure is not all this
             "disagreement": disagreement(res.by_stream),
         })
