@@ -139,6 +139,13 @@ def with_plausibility(cand: Candidate, bounds: dict | None, source: str) -> Cand
     return replace(cand, bounds={**cand.bounds, **bounds}, bounds_source=source)
 
 
+#: An in-flight calibration pins a flow-angle offset to about 0.05 deg (0.08 m/s of wind at
+#: 90 m/s; half the loop's 0.1 deg tolerance); on a short flight the vertical wind's
+#: mesoscale motion and filter 1's mean pitch error reach it too. The loop asks whether an
+#: offset exceeds it.
+FLOW_OFFSET_NEGLIGIBLE = {"deg": 0.05}
+
+
 def _reference_catalogue() -> list[Candidate]:
     """The catalogue with the reference installation's plausible ranges."""
     nav_streams = ["gps_velocity"]
@@ -200,12 +207,14 @@ def _reference_catalogue() -> list[Candidate]:
                   _probe_offset("a0_deg", "probe_alpha_offset"),
                   _probe_offset("a0_deg", "probe_alpha_offset"),
                   _in_model("probe_alpha_offset"), bounds={"deg": 3.0},
+                  negligible=FLOW_OFFSET_NEGLIGIBLE,
                   value_added=True),
         Candidate("probe_beta_offset", ["deg"], [0.1], ["wind"],
                   "lateral wind ~ TAS, turning with heading",
                   _probe_offset("b0_deg", "probe_beta_offset"),
                   _probe_offset("b0_deg", "probe_beta_offset"),
                   _in_model("probe_beta_offset"), bounds={"deg": 3.0},
+                  negligible=FLOW_OFFSET_NEGLIGIBLE,
                   value_added=True),
         Candidate("adp_time_offset", ["ms"], [5.0], ["probe_rigid", "wind"],
                   "probe accel. ~ d(specific force)/dt against the IMU's; "

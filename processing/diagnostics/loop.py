@@ -128,7 +128,8 @@ class Candidate:
         for k, size in self.negligible.items():
             est, sd = res.parameters.get(k, np.nan), res.uncertainty.get(k, np.nan)
             if np.isfinite(est) and np.isfinite(sd) and sd > 0:
-                ps.append(float(stats.norm.sf((abs(est) - size) / sd)))
+                # t with the long-run variance's degrees of freedom (normal for a state's)
+                ps.append(float(stats.t.sf((abs(est) - size) / sd, res.variance_dof)))
         return min(ps) if ps else 1.0
 
     def beyond_negligible_p(self, res: ScoreResult, in_model=None) -> float:

@@ -11,10 +11,20 @@ With ``z(theta) ~ z0 + G theta``:
 * score ``s = -G' z0``; information ``I = G' G``;
 * Gauss-Newton estimate ``theta = I^-1 s`` and the residual power it explains
   ``dRSS = s' I^-1 s`` (twice the log-likelihood gain);
-* the LM statistic uses a heteroscedasticity-and-autocorrelation-consistent (Newey-West)
-  variance of the score, ``V``, because residuals of smoothed processes are not white:
-  ``LM = s' V^-1 s ~ chi2(p)`` under "no such effect"; the estimate's covariance is the
-  sandwich ``I^-1 V I^-1``.
+* the statistic ``W = s' V^-1 s`` uses a long-run (autocorrelation-consistent) variance
+  ``V`` of the score, because residuals of smoothed processes and of the air are not white.
+  ``V`` is the orthonormal-series estimator: per stream, the per-sample score contributions
+  projected on the first ``SERIES_TERMS`` cosines of the stream's span, so ``V`` is read
+  from the residuals' lowest frequencies, where a red (mesoscale, turbulent, lag-process)
+  spectrum puts its power and where a slowly varying signature lives. The contributions are
+  taken from the residuals the estimate leaves, ``z0 + G theta``: taken from ``z0``, a
+  large effect inflates the variance of its own score and caps its statistic (a -0.08
+  recovery-factor error explaining 95 % of its residual came out at p = 0.03). With K terms
+  the scaled statistic is F distributed, ``W (K - p + 1) / (K p) ~ F(p, K - p + 1)`` under
+  "no such effect" (Sun 2013, fixed-smoothing asymptotics): the few terms' own uncertainty
+  is paid for in the degrees of freedom, not ignored. Several streams add their ``V``; their
+  degrees of freedom combine as Satterthwaite's. The estimate's covariance is the sandwich
+  ``I^-1 V I^-1``.
 """
 
 from __future__ import annotations
@@ -42,13 +52,16 @@ class Sensitivity:
     key: np.ndarray | None = None
     #: (N,) the stream of each row
     stream_of: np.ndarray | None = None
+    #: (N,) time of each row (s), for the long-run variance
+    time_s: np.ndarray | None = None
 
     def rows(self, mask: np.ndarray) -> Sensitivity:
         """The rows selected by ``mask``."""
-        key = None if self.key is None else self.key[mask]
-        of = None if self.stream_of is None else self.stream_of[mask]
+        def sel(a):
+            return None if a is None else a[mask]
+
         return Sensitivity(self.z0[mask], self.g[mask], self.group[mask], self.manoeuvre[mask],
-                           self.streams, key, of)
+                           self.streams, sel(self.key), sel(self.stream_of), sel(self.time_s))
 
 
 @dataclass
@@ -65,6 +78,8 @@ class ScoreResult:
     total_rss: float
     samples: int
     streams: list[str]
+    #: degrees of freedom of the long-run variance (the estimate's t distribution)
+    variance_dof: float = float("inf")
     #: per stream: the same test on that stream's rows alone (``by_stream``), when the
     #: signature lives in more than one
     by_stream: dict = field(default_factory=dict)
@@ -90,7 +105,7 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
     ``refs`` defaults to the base run for every parameter.
     """
     refs = refs or [base] * len(nudged)
-    z_parts, g_parts, grp, man, used, keys, names = [], [], [], [], [], [], []
+    z_parts, g_parts, grp, man, used, keys, names, times = [], [], [], [], [], [], [], []
     offset = 0
     for name in streams:
         if name not in base:
@@ -124,13 +139,15 @@ def sensitivity(base: dict[str, ResidualStream], nudged: list[dict[str, Residual
              and "manoeuvre" in b.context else np.full(keep.size, "", dtype=object))
         man.append(np.repeat(m, k))
         names.append(np.full(keep.size * k, name, dtype=object))
+        times.append(np.repeat(b.time_s[keep], k))
         offset += keep.size + 1000  # keep streams apart in the autocorrelation
         used.append(name)
     if not z_parts:
         return Sensitivity(np.zeros(0), np.zeros((0, len(eps))), np.zeros(0, int),
                            np.zeros(0, object), [])
     return Sensitivity(np.concatenate(z_parts), np.concatenate(g_parts), np.concatenate(grp),
-                       np.concatenate(man), used, np.concatenate(keys), np.concatenate(names))
+                       np.concatenate(man), used, np.concatenate(keys), np.concatenate(names),
+                       np.concatenate(times))
 
 
 def by_stream(effect: str, names: list[str], sens: Sensitivity) -> dict:
@@ -164,29 +181,55 @@ def disagreement(per_stream: dict, sigmas: float = 4.0) -> str | None:
     return None
 
 
-def newey_west(u: np.ndarray, group: np.ndarray, lags: int) -> np.ndarray:
-    """HAC covariance of the sum of per-sample score vectors ``u`` (N, p) over ``group``."""
-    order = np.argsort(group, kind="stable")
-    u = u[order]
-    g = group[order]
-    # Sum the components of one sample first: their autocorrelation is across samples.
-    uniq, start = np.unique(g, return_index=True)
-    per = np.add.reduceat(u, start, axis=0)
-    v = per.T @ per
-    for lag in range(1, lags + 1):
-        w = 1.0 - lag / (lags + 1.0)
-        a, b = per[lag:], per[:-lag]
-        same = (uniq[lag:] - uniq[:-lag]) == lag  # only neighbours within one stream
-        if not same.any():
+#: cosine terms of the score's long-run variance: more terms, more power; fewer, a variance
+#: read from lower frequencies only (robust to a redder residual). 12 keeps the false alarms
+#: of 80 clean mismatch flights within the target and finds every catalogued effect.
+SERIES_TERMS = 12
+
+
+def series_variance(u: np.ndarray, group: np.ndarray, time_s: np.ndarray | None,
+                    stream_of: np.ndarray | None, terms: int = SERIES_TERMS
+                    ) -> tuple[np.ndarray, float]:
+    """Long-run covariance of the sum of per-row score vectors ``u`` (N, p), and its
+    degrees of freedom (see the module docstring).
+
+    Rows of one sample (``group``) are summed first: their correlation is the sample's. Per
+    stream, ``Lambda_k = sum_i sqrt(2) cos(pi k x_i) u_i`` with ``x`` the sample's position in
+    the stream's span (by time, so gated epochs leave their gap), and
+    ``V_s = sum_k Lambda_k Lambda_k' / K_s``; a stream of few samples uses fewer terms.
+    """
+    p = u.shape[1]
+    t = group.astype(float) if time_s is None else time_s
+    of = np.zeros(u.shape[0], dtype=object) if stream_of is None else stream_of
+    v = np.zeros((p, p))
+    traces, dofs = [], []
+    for name in dict.fromkeys(of):
+        rows = np.flatnonzero(of == name)
+        order = rows[np.argsort(group[rows], kind="stable")]
+        _, start = np.unique(group[order], return_index=True)
+        per = np.add.reduceat(u[order], start, axis=0)
+        ts = t[order][start]
+        k_s = int(min(terms, per.shape[0] // 4))
+        if k_s < 1:
             continue
-        c = (a[same].T @ b[same])
-        v += w * (c + c.T)
-    return v
+        span = max(float(ts.max() - ts.min()), 1e-9)
+        x = (ts - ts.min()) / span
+        phi = np.sqrt(2.0) * np.cos(np.pi * np.outer(np.arange(1, k_s + 1), x))
+        lam = phi @ per
+        v_s = lam.T @ lam / k_s
+        v += v_s
+        traces.append(float(np.trace(v_s)))
+        dofs.append(k_s)
+    tr = np.asarray(traces)
+    if tr.sum() <= 0:
+        return v, 0.0
+    # Satterthwaite: a sum of scaled chi2(K_s)
+    return v, float(tr.sum() ** 2 / np.sum(tr**2 / np.asarray(dofs, float)))
 
 
-def score_test(effect: str, names: list[str], sens: Sensitivity, hac_lags: int = 25
+def score_test(effect: str, names: list[str], sens: Sensitivity, terms: int = SERIES_TERMS
                ) -> ScoreResult:
-    """LM test, estimate and explained residual of one candidate (see module docstring)."""
+    """Score test, estimate and explained residual of one candidate (see module docstring)."""
     z, g = sens.z0, sens.g
     p = g.shape[1]
     if z.size <= p:
@@ -197,23 +240,25 @@ def score_test(effect: str, names: list[str], sens: Sensitivity, hac_lags: int =
     info = g.T @ g
     info_inv = np.linalg.pinv(info)
     theta = info_inv @ s
-    u = -g * z[:, None]
-    v = newey_west(u, sens.group, hac_lags)
-    v_inv = np.linalg.pinv(v)
-    lm = float(s @ v_inv @ s)
+    u = -g * (z + g @ theta)[:, None]
+    v, dof = series_variance(u, sens.group, sens.time_s, sens.stream_of, terms)
+    w = float(s @ np.linalg.pinv(v) @ s)
+    d2 = dof - p + 1
+    p_value = float(stats.f.sf(w * d2 / (dof * p), p, d2)) if d2 > 0 else 1.0
     cov = info_inv @ v @ info_inv
     return ScoreResult(
         effect=effect,
         parameters={n: float(t) for n, t in zip(names, theta, strict=True)},
         uncertainty={n: float(np.sqrt(max(c, 0.0))) for n, c in
                      zip(names, np.diag(cov), strict=True)},
-        statistic=lm,
+        statistic=w,
         dof=p,
-        p_value=float(stats.chi2.sf(lm, p)),
+        p_value=p_value,
         explained_rss=float(s @ info_inv @ s),
         total_rss=float(np.sum(z**2)),
         samples=int(z.size),
         streams=sens.streams,
+        variance_dof=dof,
     )
 
 

@@ -84,6 +84,22 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
+def _bridged(runs: list[tuple[int, int]], t: np.ndarray, h: np.ndarray, gap_s: float,
+             tolerance_m: float) -> list[tuple[int, int]]:
+    """Runs joined across gaps shorter than ``gap_s`` whose heights stay within
+    ``tolerance_m`` of the joined run's median height."""
+    out: list[tuple[int, int]] = []
+    for i0, i1 in runs:
+        if out:
+            j0, j1 = out[-1]
+            if t[i0] - t[j1 - 1] < gap_s and np.all(
+                    np.abs(h[j1:i0] - np.median(h[j0:j1])) <= tolerance_m):
+                out[-1] = (j0, i1)
+                continue
+        out.append((i0, i1))
+    return out
+
+
 def vertical_rate_ms(time_s, alt_m, window_s: float = 10.0) -> np.ndarray:
     """d(alt)/dt (m/s) of the height smoothed by a ``window_s`` running mean."""
     t = np.asarray(time_s, dtype=float)
@@ -96,14 +112,18 @@ def vertical_rate_ms(time_s, alt_m, window_s: float = 10.0) -> np.ndarray:
 def find_calibration_segments(time_s, alt_m, tas_ms, alt_tolerance_m: float = 25.0,
                               min_speed_change_ms: float = 15.0, settle_s: float = 200.0,
                               min_duration_s: float = 120.0, max_rate_ms: float = 1.0,
-                              rate_window_s: float = 10.0) -> list[CalibrationSegment]:
+                              rate_window_s: float = 10.0, bridge_s: float = 30.0
+                              ) -> list[CalibrationSegment]:
     """Level stretches (height within +-``alt_tolerance_m``) with TAS ranges of at least
     ``min_speed_change_ms``, starting ``settle_s`` after the height last changed.
 
     The default settling of 200 s is about 3/lambda_e for the paper's 0.0155 1/s (the paper's
     first manoeuvre began "more than 3 min" after reaching the height). A stretch is level
     where the smoothed vertical rate stays below ``max_rate_ms``; within it the longest run
-    of samples within the tolerance of the stretch's median height is kept.
+    of samples within the tolerance of the stretch's median height is kept. A rate excursion
+    shorter than ``bridge_s`` that leaves the height within the tolerance (a gust, the
+    height hold's wander in turbulence) does not end a stretch: the height did not change,
+    so the housing has nothing to settle from.
     """
     t = np.asarray(time_s, dtype=float)
     h = np.asarray(alt_m, dtype=float)
@@ -114,7 +134,7 @@ def find_calibration_segments(time_s, alt_m, tas_ms, alt_tolerance_m: float = 25
     t, h, v = t[ok], h[ok], v[ok]
     level = np.abs(vertical_rate_ms(t, h, rate_window_s)) < max_rate_ms
     out = []
-    for i0, i1 in _runs(level):
+    for i0, i1 in _bridged(_runs(level), t, h, bridge_s, alt_tolerance_m):
         within = np.abs(h[i0:i1] - np.median(h[i0:i1])) <= alt_tolerance_m
         runs = _runs(within)
         j0, j1 = max(runs, key=lambda r: r[1] - r[0])
