@@ -236,6 +236,22 @@ def test_calibration_segments_found_after_settling():
     assert find_calibration_segments(t, alt, np.full(t.size, 80.0)) == []
 
 
+def test_a_brief_gust_does_not_restart_the_settling():
+    """A 10 s height bump of 8 m (a gust: well above the 1 m/s level criterion) inside the
+    leg leaves the segment as it was: the height did not change, so nothing restarts the settling; a
+    real change of level (60 m) does."""
+    t, alt, tas, *_ = _calibration_flight(0)
+    [seg] = find_calibration_segments(t, alt, tas)
+    mid = seg.start_s + 100.0
+    bump = alt + 8.0 * np.clip(1.0 - np.abs(t - mid) / 5.0, 0.0, None)
+    [gusty] = find_calibration_segments(t, bump, tas)
+    assert gusty.level_since_s == pytest.approx(seg.level_since_s, abs=1.0)
+    assert gusty.start_s == pytest.approx(seg.start_s, abs=1.0)
+    step = alt + np.where(t > mid, 60.0, 0.0)
+    segs = find_calibration_segments(t, step, tas)
+    assert all(s.level_since_s >= mid for s in segs)
+
+
 @pytest.mark.parametrize("method", ["robust", "newton"])
 def test_calibration_recovers_paper_parameters(method):
     """lambda_e and alpha within 10 % (the requirement).

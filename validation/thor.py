@@ -5,7 +5,7 @@
 Reads the flight with :func:`processing.adapters.umn_thor.read_thor`, runs the closed loop
 (:func:`processing.diagnostics.run.diagnose_flight`, no truth) with the Thor configuration
 ``processing/adapters/thor_aircraft.toml``, and prints per iteration the effect found, its
-estimate +- uncertainty, LM statistic and p-value, the innovation RMS before and after per
+estimate +- uncertainty, score statistic and p-value, the innovation RMS before and after per
 stream and what is left unexplained. The onboard 15-state EKF of the same file is a peer:
 our smoothed attitude is compared with its phi/theta/psi, our sensor-bias estimates with its
 bias outputs.
@@ -149,7 +149,8 @@ def print_diagnosis(doc: dict) -> None:
     if not doc["iterations"]:
         print("loop: no effect was significant")
     for k, it in enumerate(doc["iterations"], 1):
-        print(f"iteration {k}: {it['effect']}: {_fmt_params(it)}; LM {it['statistic']:.1f}, "
+        print(f"iteration {k}: {it['effect']}: {_fmt_params(it)}; "
+              f"score statistic {it['statistic']:.1f}, "
               f"p = {it['p_value']:.2g} (threshold {it['threshold']:.2g}), explains "
               f"{100 * it['explained_fraction']:.1f} %")
         for stream, comps in it["before"]["innovation_rms"].items():
@@ -160,7 +161,8 @@ def print_diagnosis(doc: dict) -> None:
     if doc["tested"]:
         print("last iteration's ranking:")
         for row in doc["tested"][-1][:6]:
-            print(f"    {row['effect']}: LM {row['statistic']:.1f}, p = {row['p_value']:.2g}, "
+            print(f"    {row['effect']}: score statistic {row['statistic']:.1f}, "
+                  f"p = {row['p_value']:.2g}, "
                   f"explains {100 * row['explained_fraction']:.1f} %, plausible "
                   f"{row['plausible']}")
     for u in doc["unexplained"] or [{"stream": "-", "description": "nothing", "where": "-"}]:

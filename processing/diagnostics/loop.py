@@ -10,11 +10,11 @@ Per iteration:
 
 1. every candidate not yet in the model is probed: one rerun per parameter with the
    parameter nudged, giving its sensitivity through the whole chain;
-2. each is scored (:mod:`processing.diagnostics.score`); a candidate is significant when its
-   LM p-value is below ``alpha / (number of candidates)`` (Bonferroni: the chance of any false
-   alarm in an iteration stays under ``alpha``), it explains at least ``min_explained`` of
-   the residual power, and, where the effect has a negligible size, its refined estimate
-   (step 3) exceeds that size at the same level;
+2. each is scored (:mod:`processing.diagnostics.score`); a candidate is significant when
+   its score-test p-value is below ``alpha / (number of candidates)`` (Bonferroni: the chance
+   of any false alarm in an iteration stays under ``alpha``), it explains at least
+   ``min_explained`` of the residual power, and, where the effect has a negligible size, its
+   refined estimate (step 3) exceeds that size at the same level;
 3. the significant candidate that explains most is added with its estimate, the chain is
    rerun, and the before/after figures are recorded; values added in earlier iterations
    (calibrations, positions, delays) are refined again with the new effect in the model,
@@ -121,7 +121,7 @@ class Candidate:
 
     def margin_p_value(self, res: ScoreResult) -> float:
         """One-sided p-value that some parameter exceeds its negligible size (1 if none
-        is set: then only the LM test decides)."""
+        is set: then only the score test decides)."""
         if not self.negligible:
             return 0.0
         ps = []

@@ -100,7 +100,8 @@ def _ranking(tested: list[dict]) -> str:
         f"<td>{_fmt(t['parameters'])}</td><td>{'yes' if t['plausible'] else 'no'}</td></tr>"
         for t in tested)
     return ("<table border='1' cellspacing='0' cellpadding='3'><tr><th>candidate</th>"
-            "<th>LM</th><th>p</th><th>explains</th><th>estimate</th><th>plausible</th></tr>"
+            "<th>score statistic</th><th>p</th><th>explains</th><th>estimate</th>"
+            "<th>plausible</th></tr>"
             f"{rows}</table>")
 
 
@@ -212,7 +213,7 @@ def write_html(doc: dict, folder: Path) -> Path:
         rows.append(
             f"<h2>{k}. {html.escape(it['effect'])}</h2><p>{html.escape(it['signature'])}</p>"
             f"<p>estimate {_fmt(it['parameters'])} &plusmn; {_fmt(it['uncertainty'])}; "
-            f"LM statistic {it['statistic']:.1f} (p = {it['p_value']:.2g}, threshold "
+            f"score statistic {it['statistic']:.1f} (p = {it['p_value']:.2g}, threshold "
             f"{it['threshold']:.2g}); explains {100 * it['explained_fraction']:.1f} % of the "
             f"residual power</p>{conf}{te}<p>residuals before &rarr; after:</p>"
             f"{_stream_table(it['before'], it['after'])}{img}"

@@ -266,6 +266,8 @@ class SensorConfig:
     lambda_e: float = 0.0
     alpha_housing: float = 0.0
     recovery: float = REFERENCE_INSTALLATION["recovery"]
+    #: dry air's c_p (J/(kg K)) that the emulated real-time CPM assumes (the simulated
+    #: heating uses the humid air's own)
     cp_jkgk: float = 1004.0
     adp_accel_bias_ms2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     adp_accel_cross_axis: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))

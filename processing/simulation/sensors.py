@@ -669,7 +669,9 @@ def _adp_air(k: _Kinematics, cfg: SensorConfig, ts: np.ndarray):
     tas = np.linalg.norm(air, axis=1)
     alpha = np.arctan2(air[:, 2], air[:, 0])
     beta = np.arctan2(air[:, 1], air[:, 0])
-    recovery_k = k.temp_k + cfg.recovery * np.linalg.norm(air_b, axis=1) ** 2 / (2.0 * cfg.cp_jkgk)
+    # Dynamic heating in the humid air's own c_p (1 % of water vapour raises it by ~0.9 %).
+    cp = airdata.moist_air_from_rh(k.rh, k.temp_k, k.p).cp_j_kg_k
+    recovery_k = k.temp_k + cfg.recovery * np.linalg.norm(air_b, axis=1) ** 2 / (2.0 * cp)
     return tas, alpha, beta, recovery_k
 
 
