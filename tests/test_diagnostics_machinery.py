@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from processing.diagnostics.loop import Candidate, ChainRun, closed_loop
+from processing.diagnostics.loop import Candidate, ChainRun, closed_loop, vertical_wind_objection
 from processing.diagnostics.residual_tests import ResidualStream, ljung_box, stream_tests
 from processing.diagnostics.run import diagnose_flight
 
@@ -489,3 +489,29 @@ def test_motion_a_stream_carries_by_construction_is_not_unexplained():
     assert [u["stream"] for u in unexplained(ChainRun({"probe_rigid": st}))] == ["probe_rigid"]
     st.meta["expected_motion"] = ["accel_down_ms2"]
     assert unexplained(ChainRun({"probe_rigid": st})) == []
+
+
+class WindToyChain(ToyChain):
+    """The toy with a 'vertical wind' whose flight mean the lag model moves: 1 mm/s per ms
+    of lag in the model (so the lag found moves it ~0.07 m/s away from zero)."""
+
+    def run(self, config, changed=None):
+        out = super().run(config, changed)
+        lag = config.model.get("lag", {}).get("ms", 0.0) if isinstance(
+            config.model.get("lag"), dict) else 0.0
+        out.extra["mean_vertical_wind_ms"] = 0.01 + 1e-3 * lag
+        return out
+
+
+def test_an_addition_that_moves_the_mean_vertical_wind_from_zero_is_said():
+    d = closed_loop(WindToyChain(toy_data(1, 0.070, 0.0)), ToyConfig(), toy_catalogue())
+    first = d["iterations"][0]
+    assert first["effect"] == "lag"
+    assert "flight-mean vertical wind moves from +0.010 to +0.0" in first["disagreement"]
+    # toward zero, or by less than the shift: nothing said
+    near = ChainRun({}, extra={"mean_vertical_wind_ms": 0.08})
+    assert vertical_wind_objection(near, ChainRun({}, extra={"mean_vertical_wind_ms": 0.01})) \
+        is None
+    assert vertical_wind_objection(near, ChainRun({}, extra={"mean_vertical_wind_ms": 0.12})) \
+        is None
+    assert vertical_wind_objection(ChainRun({}), near) is None

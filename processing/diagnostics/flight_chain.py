@@ -23,7 +23,11 @@ import numpy as np
 import pandas as pd
 
 from processing.diagnostics.loop import ChainRun
-from processing.diagnostics.streams import chain_streams, degraded_streams
+from processing.diagnostics.streams import (
+    chain_streams,
+    degraded_streams,
+    mean_vertical_wind_ms,
+)
 from processing.pipeline import FlightState, default_stages
 from processing.stages import STAGES, read_value, traced, undeclared_reads
 
@@ -154,7 +158,9 @@ class FlightChain:
             self.fixed_std = {k: np.asarray(s.meta["std"]) for k, s in streams.items()
                               if "std" in s.meta}
         return ChainRun(streams, self.true_error(state) if self.truth is not None else None,
-                        extra={"estimates": estimates(state), "state": state},
+                        extra={"estimates": estimates(state), "state": state,
+                               "mean_vertical_wind_ms":
+                                   mean_vertical_wind_ms(state.products.get("wind"))},
                         degraded=degraded_streams(state, streams))
 
     def true_error(self, state: FlightState) -> dict:

@@ -439,6 +439,25 @@ def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[
     return config, chain.run(config), changes
 
 
+#: a move of the flight-mean vertical wind away from zero that an addition is said to make
+#: (m/s): half the vertical wind's 0.10 m/s target, several times the air's mean motion
+VERTICAL_WIND_SHIFT_MS = 0.05
+
+
+def vertical_wind_objection(before: ChainRun, after: ChainRun) -> str | None:
+    """A sentence when an addition moves the flight-mean vertical wind away from zero by
+    more than ``VERTICAL_WIND_SHIFT_MS``: the wind disagrees with the effect's estimate
+    (an accelerometer's x-z non-orthogonality taken up as a pitch error does this), which
+    the effect's own streams cannot see. Chains that report no wind give None."""
+    w0 = before.extra.get("mean_vertical_wind_ms")
+    w1 = after.extra.get("mean_vertical_wind_ms")
+    if w0 is None or w1 is None or abs(w1) <= abs(w0) + VERTICAL_WIND_SHIFT_MS:
+        return None
+    return (f"with it the flight-mean vertical wind moves from {w0:+.3f} to {w1:+.3f} m/s, "
+            f"away from zero (the air's mean vertical motion over a flight is a few cm/s): "
+            f"the wind disagrees with this estimate")
+
+
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
                 min_explained: float = 0.001, max_iterations: int = 6,
                 on_iteration=None, runs: dict | None = None, workers: int = 1) -> dict:
@@ -570,7 +589,9 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                                  "as filter states, whose own estimate is in_model_estimate"}
                if cand.at_bound(res.parameters) else {}),
             # the streams' own estimates, when they differ: the structure is not all this
-            "disagreement": disagreement(res.by_stream),
+            "disagreement": "; ".join(d for d in (disagreement(res.by_stream),
+                                                  vertical_wind_objection(run_before, run))
+                                      if d) or None,
         })
         if cand.model_estimate is not None and iterations[-1]["in_model_estimate"] is not None:
             iterations[-1]["score_estimate"] = dict(res.parameters)
