@@ -581,11 +581,14 @@ def test_thermistor_step_response_matches_eq65(lambda_e, alpha):
 
 
 def test_thermistor_stream_and_recovery(truth):
-    """Level flight in steady air: thermistor = T + r V^2 / (2 cp) at the probe (r true)."""
+    """Level flight in steady air: thermistor = T + r V^2 / (2 cp) at the probe (r true,
+    cp the humid air's: 60 % RH at 10 degC and 850 hPa)."""
     cfg = _with(SensorConfig(seed=3), recovery_factor=0.78, housing_lag=0.0155)
     out = sensors.simulate_sensors(truth, cfg)
     met, adp = out.messages["ADP_MET"], out.truth_extra["adp"]
-    want = 283.15 + 0.78 * adp["tas_probe_ms"] ** 2 / (2 * 1004.0) - 273.15
+    cp = airdata.moist_air_from_rh(60.0, 283.15, 85000.0).cp_j_kg_k
+    assert 1004.0 < cp < 1020.0
+    want = 283.15 + 0.78 * adp["tas_probe_ms"] ** 2 / (2 * cp) - 273.15
     level = _level(adp["sample_gps_time_s"].to_numpy())
     # The air and speed are steady, so lags have settled: 1e-6 K (interpolation).
     assert np.max(np.abs(met["thermistor"][level] - want[level])) < 1e-4

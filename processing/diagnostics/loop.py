@@ -130,7 +130,8 @@ class Candidate:
             if np.isfinite(est) and np.isfinite(sd) and sd > 0:
                 # t with the long-run variance's degrees of freedom (normal for a state's)
                 ps.append(float(stats.t.sf((abs(est) - size) / sd, res.variance_dof)))
-        return min(ps) if ps else 1.0
+        # the uncertainty is that of the better of the score's variances: Bonferroni again
+        return min(1.0, res.variance_choices * min(ps)) if ps else 1.0
 
     def beyond_negligible_p(self, res: ScoreResult, in_model=None) -> float:
         """``margin_p_value`` of the refined estimate; for an effect added as a state whose
@@ -311,6 +312,7 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
             if step is None:
                 break
             res.uncertainty.update(step.uncertainty)
+            res.variance_dof = step.variance_dof
             scale = 1.0
             for _ in range(4):
                 new = {k: estimate[k] + scale * step.parameters[k] for k in estimate}

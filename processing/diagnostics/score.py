@@ -13,18 +13,25 @@ With ``z(theta) ~ z0 + G theta``:
   ``dRSS = s' I^-1 s`` (twice the log-likelihood gain);
 * the statistic ``W = s' V^-1 s`` uses a long-run (autocorrelation-consistent) variance
   ``V`` of the score, because residuals of smoothed processes and of the air are not white.
-  ``V`` is the orthonormal-series estimator: per stream, the per-sample score contributions
-  projected on the first ``SERIES_TERMS`` cosines of the stream's span, so ``V`` is read
-  from the residuals' lowest frequencies, where a red (mesoscale, turbulent, lag-process)
-  spectrum puts its power and where a slowly varying signature lives. The contributions are
-  taken from the residuals the estimate leaves, ``z0 + G theta``: taken from ``z0``, a
-  large effect inflates the variance of its own score and caps its statistic (a -0.08
-  recovery-factor error explaining 95 % of its residual came out at p = 0.03). With K terms
-  the scaled statistic is F distributed, ``W (K - p + 1) / (K p) ~ F(p, K - p + 1)`` under
-  "no such effect" (Sun 2013, fixed-smoothing asymptotics): the few terms' own uncertainty
-  is paid for in the degrees of freedom, not ignored. Several streams add their ``V``; their
-  degrees of freedom combine as Satterthwaite's. The estimate's covariance is the sandwich
-  ``I^-1 V I^-1``.
+  No single ``V`` serves every effect, so two are used and the better is taken, at twice the
+  p-value (Bonferroni over the two: each is a valid test under "no such effect"):
+
+  - ``V0``, Newey-West (Bartlett, 25 samples) of the score contributions of ``z0``, the
+    residuals of the model under test: the classical LM test. A large effect inflates it
+    with its own signal and caps the statistic (a -0.08 recovery-factor error explaining
+    95 % of its level-leg residual came out at p = 0.03).
+  - ``V1``, from the residuals the estimate leaves, ``z0 + G theta``, read as the
+    orthonormal-series estimator: per stream the per-sample contributions projected on the
+    first ``SERIES_TERMS`` cosines of the stream's span, so ``V1`` is read from the
+    residuals' lowest frequencies, where a red spectrum (mesoscale motion, long turbulence,
+    the lag process) puts its power. With K terms ``W (K - p + 1) / (K p)`` is
+    F(p, K - p + 1) under "no such effect" (Sun 2013, fixed-smoothing asymptotics); several
+    streams add their ``V1`` and combine their degrees of freedom as Satterthwaite's. Where
+    the chain answers the effect non-linearly (a 90 ms GPS lag whose epochs the filter
+    gates, a 0.5 m lever arm), the one step about zero leaves most of the effect in
+    ``z0 + G theta`` and ``V1`` is the inflated one.
+
+  The estimate's covariance is the sandwich ``I^-1 V I^-1`` with the ``V`` taken.
 """
 
 from __future__ import annotations
@@ -78,8 +85,15 @@ class ScoreResult:
     total_rss: float
     samples: int
     streams: list[str]
-    #: degrees of freedom of the long-run variance (the estimate's t distribution)
+    #: degrees of freedom of the long-run variance taken (the estimate's t distribution)
     variance_dof: float = float("inf")
+    #: the p-value of each variance (``newey_west_model``: V0, ``series_fitted``: V1),
+    #: empty for a result that is not a score test
+    p_by_variance: dict = field(default_factory=dict)
+
+    @property
+    def variance_choices(self) -> int:
+        return max(len(self.p_by_variance), 1)
     #: per stream: the same test on that stream's rows alone (``by_stream``), when the
     #: signature lives in more than one
     by_stream: dict = field(default_factory=dict)
@@ -181,9 +195,32 @@ def disagreement(per_stream: dict, sigmas: float = 4.0) -> str | None:
     return None
 
 
-#: cosine terms of the score's long-run variance: more terms, more power; fewer, a variance
-#: read from lower frequencies only (robust to a redder residual). 12 keeps the false alarms
-#: of 80 clean mismatch flights within the target and finds every catalogued effect.
+#: Bartlett window (samples) of the score's Newey-West variance V0
+NEWEY_WEST_LAGS = 25
+
+
+def newey_west(u: np.ndarray, group: np.ndarray, lags: int) -> np.ndarray:
+    """HAC covariance of the sum of per-sample score vectors ``u`` (N, p) over ``group``."""
+    order = np.argsort(group, kind="stable")
+    u = u[order]
+    g = group[order]
+    # Sum the components of one sample first: their autocorrelation is across samples.
+    uniq, start = np.unique(g, return_index=True)
+    per = np.add.reduceat(u, start, axis=0)
+    v = per.T @ per
+    for lag in range(1, lags + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        a, b = per[lag:], per[:-lag]
+        same = (uniq[lag:] - uniq[:-lag]) == lag  # only neighbours within one stream
+        if not same.any():
+            continue
+        c = (a[same].T @ b[same])
+        v += w * (c + c.T)
+    return v
+
+
+#: cosine terms of the series variance V1: more terms, more power; fewer, a variance read
+#: from lower frequencies only (robust to a redder residual)
 SERIES_TERMS = 12
 
 
@@ -240,11 +277,15 @@ def score_test(effect: str, names: list[str], sens: Sensitivity, terms: int = SE
     info = g.T @ g
     info_inv = np.linalg.pinv(info)
     theta = info_inv @ s
-    u = -g * (z + g @ theta)[:, None]
-    v, dof = series_variance(u, sens.group, sens.time_s, sens.stream_of, terms)
-    w = float(s @ np.linalg.pinv(v) @ s)
+    v0 = newey_west(-g * z[:, None], sens.group, NEWEY_WEST_LAGS)
+    w0 = float(s @ np.linalg.pinv(v0) @ s)
+    p0 = float(stats.chi2.sf(w0, p))
+    v1, dof = series_variance(-g * (z + g @ theta)[:, None], sens.group, sens.time_s,
+                              sens.stream_of, terms)
+    w1 = float(s @ np.linalg.pinv(v1) @ s)
     d2 = dof - p + 1
-    p_value = float(stats.f.sf(w * d2 / (dof * p), p, d2)) if d2 > 0 else 1.0
+    p1 = float(stats.f.sf(w1 * d2 / (dof * p), p, d2)) if d2 > 0 else 1.0
+    v, w, v_dof = (v0, w0, float("inf")) if p0 <= p1 else (v1, w1, dof)
     cov = info_inv @ v @ info_inv
     return ScoreResult(
         effect=effect,
@@ -253,12 +294,13 @@ def score_test(effect: str, names: list[str], sens: Sensitivity, terms: int = SE
                      zip(names, np.diag(cov), strict=True)},
         statistic=w,
         dof=p,
-        p_value=p_value,
+        p_value=min(1.0, 2.0 * min(p0, p1)),
         explained_rss=float(s @ info_inv @ s),
         total_rss=float(np.sum(z**2)),
         samples=int(z.size),
         streams=sens.streams,
-        variance_dof=dof,
+        variance_dof=v_dof,
+        p_by_variance={"newey_west_model": p0, "series_fitted": p1},
     )
 
 
