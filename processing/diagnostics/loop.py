@@ -496,6 +496,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         threshold = alpha / max(len(pending), 1)
         ranked = sorted(results, key=lambda r: -r[1].explained_rss)
         tested_log.append([{"effect": c.name, "statistic": r.statistic, "p_value": r.p_value,
+                            "p_by_variance": r.p_by_variance,
                             "explained_fraction": r.explained_fraction,
                             "parameters": r.parameters, "uncertainty": r.uncertainty,
                             "plausible": c.plausible(r.parameters),
