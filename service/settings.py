@@ -64,7 +64,7 @@ class Settings(BaseSettings):
                                    description="false-alarm level of the diagnosis")
     diagnosis_workers: int = Field(1, ge=1, description="processes probing the diagnosis' "
                                    "candidates in parallel (1: serial; same diagnosis; "
-                                   "serial in a daemonic Celery pool process)")
+                                   "forked with os.fork, so also in a Celery pool process)")
     sounding_match_hours: float = 12.0
     sounding_match_km: float = 300.0
 

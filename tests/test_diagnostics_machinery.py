@@ -173,12 +173,18 @@ def _toy_diagnosis_json(workers: int) -> str:
 
 
 def _in_daemon(conn) -> None:
-    conn.send(_toy_diagnosis_json(2))
+    import os
+
+    from processing.diagnostics.loop import fork_map
+
+    pids = fork_map(lambda k: (k, os.getpid()), 4, 2)
+    conn.send((_toy_diagnosis_json(2), os.getpid(), pids))
 
 
-def test_parallel_probes_in_a_daemonic_process_run_serially():
-    """A Celery prefork pool process is daemonic and multiprocessing refuses it children:
-    asked for two workers there, the loop probes serially and gives the serial diagnosis."""
+def test_parallel_probes_in_a_daemonic_process_run_in_forked_workers():
+    """A Celery prefork pool process is daemonic and multiprocessing refuses it children;
+    the probe workers are forked without it: there, two workers run in two processes other
+    than the daemon and the loop gives the serial diagnosis."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("fork")
@@ -187,7 +193,24 @@ def test_parallel_probes_in_a_daemonic_process_run_serially():
     proc.start()
     got = parent.recv() if parent.poll(120) else None
     proc.join(10)
-    assert proc.exitcode == 0 and got == _toy_diagnosis_json(1)
+    assert proc.exitcode == 0 and got is not None
+    doc, daemon_pid, pids = got
+    assert doc == _toy_diagnosis_json(1)
+    assert [k for k, _ in pids] == [0, 1, 2, 3]
+    workers = {pid for _, pid in pids}
+    assert len(workers) == 2 and daemon_pid not in workers
+
+
+def test_a_failing_probe_worker_is_raised_in_the_parent():
+    from processing.diagnostics.loop import fork_map
+
+    def boom(k):
+        if k == 1:
+            raise ValueError("frame 7 unreadable")
+        return k
+
+    with pytest.raises(RuntimeError, match="ValueError: frame 7 unreadable"):
+        fork_map(boom, 3, 2)
 
 
 def test_false_alarm_rate_on_clean_data_stays_within_alpha():

@@ -32,7 +32,8 @@ from __future__ import annotations
 
 import copy
 import logging
-import multiprocessing
+import os
+import pickle
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -201,7 +202,7 @@ def probe(chain: Chain, config: Any, base: ChainRun, cand: Candidate,
 
 
 #: what forked probe workers read: (chain, config, base run, candidates); set in the parent
-#: just before the pool forks, so nothing of it is pickled
+#: just before it forks, so nothing of it is pickled
 _FORKED: tuple | None = None
 
 
@@ -220,29 +221,66 @@ def _probe_forked(k: int):
     return res, sens, cost
 
 
+def fork_map(fn, n: int, workers: int) -> list:
+    """``[fn(k) for k in range(n)]`` computed in ``workers`` forked children.
+
+    Plain ``os.fork``: a daemonic process (a Celery prefork pool process) may fork, though
+    multiprocessing refuses it children. Each child starts from the parent's memory (the
+    chain and its stage cache), computes every ``workers``-th item, pickles its results
+    into a pipe and leaves with ``os._exit`` (no cleanup of the parent's resources, such as
+    a broker connection, runs in it). A child's failure is raised in the parent.
+    """
+    children = []
+    for w in range(workers):
+        r, wfd = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child
+            os.close(r)
+            try:
+                payload = ("ok", [(k, fn(k)) for k in range(w, n, workers)])
+            except Exception as exc:  # noqa: BLE001 - sent to the parent, which raises it
+                payload = ("error", f"{type(exc).__name__}: {exc}")
+            with os.fdopen(wfd, "wb") as f:
+                pickle.dump(payload, f)
+            os._exit(0)
+        os.close(wfd)
+        children.append((pid, r))
+    results, errors = {}, []
+    for pid, r in children:
+        with os.fdopen(r, "rb") as f:
+            data = f.read()
+        os.waitpid(pid, 0)
+        if not data:
+            errors.append(f"probe worker {pid} ended without a result")
+            continue
+        status, payload = pickle.loads(data)
+        if status == "ok":
+            results.update(payload)
+        else:
+            errors.append(f"probe worker {pid}: {payload}")
+    if errors:
+        raise RuntimeError("; ".join(errors))
+    return [results[k] for k in range(n)]
+
+
 def probe_all(chain: Chain, config: Any, base: ChainRun, pending: list[Candidate],
               workers: int = 1) -> list[tuple]:
     """``probe`` of every pending candidate: (candidate, result, sensitivity) in order.
 
-    With ``workers`` > 1 the candidates are probed in a pool of forked processes (each
-    starts from the parent's chain, its stage cache included, and the results are the
-    same as serial ones); the chain runs and stage executions they cost are added to the
-    parent chain's counters. Where fork is not available, or in a daemonic process (a
-    Celery prefork pool process: multiprocessing refuses it children), the probes run
-    serially.
+    With ``workers`` > 1 the candidates are probed in forked processes (:func:`fork_map`:
+    each starts from the parent's chain, its stage cache included, and the results are the
+    same as serial ones), also in a daemonic Celery pool process; the chain runs and stage
+    executions they cost are added to the parent chain's counters. Where fork is not
+    available the probes run serially.
     """
     global _FORKED
     n = min(int(workers), len(pending))
-    if n > 1 and multiprocessing.current_process().daemon:
-        log.warning("probes run serially: a daemonic process may not start probe workers",
-                    extra={"workers": n, "process_name": multiprocessing.current_process().name})
-        n = 1
-    if n <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+    if n <= 1 or not hasattr(os, "fork"):
         return [(c, *probe(chain, config, base, c)) for c in pending]
+    log.info("probing in forked workers", extra={"workers": n, "candidates": len(pending)})
     _FORKED = (chain, config, base, pending)
     try:
-        with multiprocessing.get_context("fork").Pool(n) as pool:
-            out = pool.map(_probe_forked, range(len(pending)), chunksize=1)
+        out = fork_map(_probe_forked, len(pending), n)
     finally:
         _FORKED = None
     for _, _, cost in out:
