@@ -162,6 +162,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
             "first_ok": bool(first and first["effect"] == effect),
             "estimate": est, "truth": truth if key else None,
             "state_error_rms": state_err, "state_truth_rms": state_truth,
+            "disagreement": [it.get("disagreement") for it in its if it.get("disagreement")],
             "before": before, "after": after, "seconds": dt}
 
 
@@ -528,6 +529,8 @@ def main() -> None:
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
                       f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
                       f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)
+                for d in r["disagreement"]:
+                    print(f"|   | said: {d} |", flush=True)
     if rows:
         print_summary(rows)
     if args.independent:
