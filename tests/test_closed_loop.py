@@ -142,6 +142,29 @@ def test_housing_lag_and_recovery_factor_together_on_the_calibration_flight(tmp_
     assert before > 0.2 and after < 0.05
 
 
+def test_a_low_recovery_factor_is_found_on_a_mismatch_calibration_flight(tmp_path):
+    """Recovery 0.62 against the declared 0.70 on a calibration flight whose processes and
+    declared values differ from the filters' (mismatch seed 110): the effect explains most
+    of its level-leg residual, so the score's variance must not come from the residuals it
+    dominates (with that variance alone it came out at p = 0.03, not found). Found first,
+    within 0.02 (the issue's tolerance; measured -0.071 for -0.08), temperature error falls
+    below 0.05 degC (0.26 -> 0.03 measured)."""
+    from processing.simulation.run import simulate
+
+    simulate("calibration", 110, tmp_path, {"recovery_factor": 0.62}, ["recovery_factor"],
+             mismatch=True)
+    doc = diagnose(tmp_path / "drive", tmp_path / "report",
+                   aircraft=tmp_path / "aircraft.toml")[0]
+    assert doc["iterations"] and doc["iterations"][0]["effect"] == "recovery_factor", \
+        doc["tested"]
+    assert doc["final_estimates"]["recovery_factor"]["delta"] == pytest.approx(-0.08, abs=0.02)
+    row = doc["tested"][0][0]
+    assert row["p_by_variance"]["series_fitted"] < 1e-6 < row["p_by_variance"][
+        "newey_west_model"]
+    after = doc["iterations"][-1]["after"]["true_error"]["temperature_rms_c"]
+    assert after < 0.05
+
+
 def test_two_undeclared_effects_are_both_found(tmp_path):
     doc, _ = _diagnose(tmp_path, 10, {"gps_lag": 80.0, "probe_alpha_offset": 0.5},
                        ["gps_lag", "probe_alpha_offset"])
