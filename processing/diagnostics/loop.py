@@ -480,8 +480,9 @@ def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[
 
 
 #: a move of the flight-mean vertical wind away from zero that an addition is said to make
-#: (m/s): half the vertical wind's 0.10 m/s target, several times the air's mean motion
-VERTICAL_WIND_SHIFT_MS = 0.05
+#: (m/s): the vertical wind's target; the air's mean over a flight is mostly a few cm/s, but
+#: 0.05-0.09 m/s was measured on mismatch flights whose mesoscale motion peaks near 0.1 m/s
+VERTICAL_WIND_SHIFT_MS = 0.10
 
 
 def vertical_wind_objection(before: ChainRun, after: ChainRun) -> str | None:
@@ -494,8 +495,9 @@ def vertical_wind_objection(before: ChainRun, after: ChainRun) -> str | None:
     if w0 is None or w1 is None or abs(w1) <= abs(w0) + VERTICAL_WIND_SHIFT_MS:
         return None
     return (f"with it the flight-mean vertical wind moves from {w0:+.3f} to {w1:+.3f} m/s, "
-            f"away from zero (the air's mean vertical motion over a flight is a few cm/s): "
-            f"the wind disagrees with this estimate")
+            f"away from zero by more than {VERTICAL_WIND_SHIFT_MS:g} m/s (the air's mean "
+            f"vertical motion over a flight is mostly a few cm/s): check this estimate "
+            f"against the wind")
 
 
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
