@@ -515,14 +515,14 @@ def test_motion_a_stream_carries_by_construction_is_not_unexplained():
 
 
 class WindToyChain(ToyChain):
-    """The toy with a 'vertical wind' whose flight mean the lag model moves: 2 mm/s per ms
-    of lag in the model (so the lag found moves it ~0.14 m/s away from zero)."""
+    """The toy with a 'vertical wind' whose flight mean the lag model moves: 1 mm/s per ms
+    of lag in the model (so the lag found moves it ~0.07 m/s away from zero)."""
 
     def run(self, config, changed=None):
         out = super().run(config, changed)
         lag = config.model.get("lag", {}).get("ms", 0.0) if isinstance(
             config.model.get("lag"), dict) else 0.0
-        out.extra["mean_vertical_wind_ms"] = 0.01 + 2e-3 * lag
+        out.extra["mean_vertical_wind_ms"] = 0.01 + 1e-3 * lag
         return out
 
 
@@ -530,12 +530,11 @@ def test_an_addition_that_moves_the_mean_vertical_wind_from_zero_is_said():
     d = closed_loop(WindToyChain(toy_data(1, 0.070, 0.0)), ToyConfig(), toy_catalogue())
     first = d["iterations"][0]
     assert first["effect"] == "lag"
-    assert "flight-mean vertical wind moves from +0.010 to +0.1" in first["disagreement"]
-    # toward zero, or by less than the shift (0.084 m/s on a mismatch flight whose own mean
-    # vertical motion it uncovered): nothing said
+    assert "flight-mean vertical wind moves from +0.010 to +0.0" in first["disagreement"]
+    # toward zero, or by less than the shift: nothing said
     near = ChainRun({}, extra={"mean_vertical_wind_ms": 0.08})
     assert vertical_wind_objection(near, ChainRun({}, extra={"mean_vertical_wind_ms": 0.01})) \
         is None
-    assert vertical_wind_objection(ChainRun({}, extra={"mean_vertical_wind_ms": 0.010}),
-                                   ChainRun({}, extra={"mean_vertical_wind_ms": 0.094})) is None
+    assert vertical_wind_objection(near, ChainRun({}, extra={"mean_vertical_wind_ms": 0.12})) \
+        is None
     assert vertical_wind_objection(ChainRun({}), near) is None

@@ -480,9 +480,11 @@ def reestimate(chain: Chain, start: Any, history: list, results: list) -> tuple[
 
 
 #: a move of the flight-mean vertical wind away from zero that an addition is said to make
-#: (m/s): the vertical wind's target; the air's mean over a flight is mostly a few cm/s, but
-#: 0.05-0.09 m/s was measured on mismatch flights whose mesoscale motion peaks near 0.1 m/s
-VERTICAL_WIND_SHIFT_MS = 0.10
+#: (m/s): half the vertical wind's target. The air's own mean over a flight is mostly a few
+#: cm/s, so the statement is a caution, not a verdict: on the calibration grid it spoke where
+#: an accelerometer cross-axis estimate worsened the true w (0.075 -> 0.134, 0.131 -> 0.208
+#: m/s) and once where a gyro bias uncovered 0.084 m/s of the air's mean motion (w better)
+VERTICAL_WIND_SHIFT_MS = 0.05
 
 
 def vertical_wind_objection(before: ChainRun, after: ChainRun) -> str | None:
