@@ -28,6 +28,7 @@ from processing.diagnostics.streams import (
     degraded_streams,
     mean_vertical_wind_ms,
 )
+from processing.navigation.clock_offset import LOGGER_TIMED_PRODUCTS, restamp
 from processing.pipeline import FlightState, default_stages
 from processing.stages import STAGES, read_value, traced, undeclared_reads
 
@@ -273,10 +274,18 @@ def _rms(x) -> float:
 
 
 def true_errors(state: FlightState, truth: pd.DataFrame) -> dict:
-    """Errors of the products against the simulator's truth trajectory."""
+    """Errors of the products against the simulator's truth trajectory.
+
+    The products are compared as they are written: on GPS time, through the navigation's
+    clock map (``restamp``); on the logger's axis a flight whose logger runs off GPS time
+    (an independent generator's, by tens of milliseconds) compares turbulence out of step.
+    """
     tt = truth["gps_time_s"].to_numpy()
     out = {}
-    wind = state.products.get("wind")
+    products = {k: v.copy() for k, v in state.products.items()
+                if k in LOGGER_TIMED_PRODUCTS}
+    restamp(products, state.report.get("navigation", {}).get("clock", {}))
+    wind = products.get("wind")
     if wind is not None:
         good = (wind["qc_flags"].to_numpy() & 0b111111) == 0
         t = wind["gps_time_s"].to_numpy()[good]
@@ -288,13 +297,13 @@ def true_errors(state: FlightState, truth: pd.DataFrame) -> dict:
         out["wind_horizontal_rms_ms"] = _rms(np.hypot(eu, ev))
         out["wind_vertical_rms_ms"] = _rms(wind["w_ms"].to_numpy()[good] - w)
         out["wind_vertical_mean_ms"] = float(np.nanmean(wind["w_ms"].to_numpy()[good] - w))
-    temp = state.products.get("temperature")
+    temp = products.get("temperature")
     if temp is not None:
         t = temp["gps_time_s"].to_numpy()
         ts = np.interp(t, tt, truth["static_temperature_k"].to_numpy()) - 273.15
         good = (temp["qc_flags"].to_numpy() & 0b11111) == 0
         out["temperature_rms_c"] = _rms((temp["static_temperature_c"].to_numpy() - ts)[good])
-    nav = state.products.get("navigation")
+    nav = products.get("navigation")
     if nav is not None:
         t = nav["gps_time_s"].to_numpy()
         h = np.degrees(np.unwrap(truth["heading_rad"].to_numpy()))
