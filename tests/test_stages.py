@@ -112,3 +112,30 @@ def test_probe_window_holds_the_manoeuvres_of_a_long_flight():
     # the whole 25-minute stretch of manoeuvres is inside (to the 60 s step of the search)
     assert start <= 1e9 + 7200.0 + 60.0 and end >= 1e9 + 7200.0 + 1500.0
     assert probe_window(_nav(3000.0, None), 2400.0) is None  # short flight: no window
+
+
+def test_true_errors_compare_the_products_on_gps_time():
+    """The loop's true errors read the products as they are written: on GPS time through
+    the navigation's clock map. A wind that is exact on GPS time but stamped on a logger
+    running 0.5 s late shows no error; read on the logger's axis it would (1 m/s per s)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pandas as pd
+
+    from processing.diagnostics.flight_chain import true_errors
+
+    t = np.arange(0.0, 100.0, 0.05)
+    truth = pd.DataFrame({"gps_time_s": t, "wind_e_ms": t, "wind_n_ms": 0.0 * t,
+                          "wind_d_ms": 0.0 * t, "static_temperature_k": 280.0 + 0 * t,
+                          "heading_rad": 0.0 * t, "vn_ms": 50.0 + 0 * t, "ve_ms": 0.0 * t})
+    logger = t + 0.5
+    wind = pd.DataFrame({"gps_time_s": logger, "u_ms": t, "v_ms": 0.0, "w_ms": 0.0,
+                         "qc_flags": 0})
+    state = SimpleNamespace(products={"wind": wind},
+                            report={"navigation": {"clock": {"applied": True,
+                                                             "delta_s": 0.5}}})
+    assert true_errors(state, truth)["wind_horizontal_rms_ms"] < 0.05
+    assert wind["gps_time_s"].iloc[0] == 0.5  # the product itself is left as it was
+    state.report["navigation"]["clock"]["applied"] = False
+    assert true_errors(state, truth)["wind_horizontal_rms_ms"] > 0.4
