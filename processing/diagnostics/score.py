@@ -90,13 +90,14 @@ class ScoreResult:
     #: the p-value of each variance (``newey_west_model``: V0, ``series_fitted``: V1),
     #: empty for a result that is not a score test
     p_by_variance: dict = field(default_factory=dict)
-
-    @property
-    def variance_choices(self) -> int:
-        return max(len(self.p_by_variance), 1)
     #: per stream: the same test on that stream's rows alone (``by_stream``), when the
     #: signature lives in more than one
     by_stream: dict = field(default_factory=dict)
+
+    @property
+    def variance_choices(self) -> int:
+        """How many variances the p-value chose from (its Bonferroni factor)."""
+        return max(len(self.p_by_variance), 1)
 
     @property
     def explained_fraction(self) -> float:
