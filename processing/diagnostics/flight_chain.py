@@ -23,11 +23,7 @@ import numpy as np
 import pandas as pd
 
 from processing.diagnostics.loop import ChainRun
-from processing.diagnostics.streams import (
-    chain_streams,
-    degraded_streams,
-    mean_vertical_wind_ms,
-)
+from processing.diagnostics.streams import chain_streams, degraded_streams
 from processing.navigation.clock_offset import LOGGER_TIMED_PRODUCTS, restamp
 from processing.pipeline import FlightState, default_stages
 from processing.stages import STAGES, read_value, traced, undeclared_reads
@@ -160,8 +156,9 @@ class FlightChain:
                               if "std" in s.meta}
         return ChainRun(streams, self.true_error(state) if self.truth is not None else None,
                         extra={"estimates": estimates(state), "state": state,
+                               # the wind stage's own mean of its good samples
                                "mean_vertical_wind_ms":
-                                   mean_vertical_wind_ms(state.products.get("wind"))},
+                                   state.report.get("wind", {}).get("mean_w_ms")},
                         degraded=degraded_streams(state, streams))
 
     def true_error(self, state: FlightState) -> dict:

@@ -224,17 +224,6 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
                           meta={"std": np.asarray(std).tolist()})
 
 
-def mean_vertical_wind_ms(wind: pd.DataFrame | None) -> float | None:
-    """Mean of the good vertical-wind samples (m/s): over a flight the air's mean vertical
-    motion is a few cm/s (mesoscale), so a mean far from zero is the processing's."""
-    if wind is None or not len(wind):
-        return None
-    good = (wind["qc_flags"].to_numpy() & 0b111111) == 0
-    w = wind["w_ms"].to_numpy(float)[good]
-    w = w[np.isfinite(w)]
-    return float(w.mean()) if w.size else None
-
-
 def temperature_level_stream(temp: pd.DataFrame, segments: list[dict],
                              std_c: float | None = None) -> ResidualStream | None:
     """Static temperature on constant-altitude legs minus a per-leg line in altitude.
