@@ -159,7 +159,10 @@ def test_a_low_recovery_factor_is_found_on_a_mismatch_calibration_flight(tmp_pat
         doc["tested"]
     assert doc["final_estimates"]["recovery_factor"]["delta"] == pytest.approx(-0.08, abs=0.02)
     row = doc["tested"][0][0]
-    assert row["p_by_variance"]["series_fitted"] < 1e-6 < row["p_by_variance"][
+    # the residuals' own variance (V0) would not have found it at the iteration's threshold
+    # (0.01 over 15 candidates); the fitted residuals' does (below 1e-6 measured; its terms
+    # are unequal, 4.1 Satterthwaite degrees: the signature lives where the speed changes)
+    assert row["p_by_variance"]["series_fitted"] < 3e-4 < 1e-3 < row["p_by_variance"][
         "newey_west_model"]
     after = doc["iterations"][-1]["after"]["true_error"]["temperature_rms_c"]
     assert after < 0.05

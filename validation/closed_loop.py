@@ -261,37 +261,82 @@ CLEAN_LEFT_OUT = ["probe_alpha_offset", "probe_beta_offset", "probe_lever_arm",
                   "adp_time_offset"]
 
 
-def clean_alarms(seeds: list[int]) -> tuple[int, int]:
+#: effect -> how the true correction of a clean flight's declaration follows from the
+#: mismatch draw (declared minus true): the loop's estimate should be its negative
+DECLARATION_TRUTH = {
+    "probe_alpha_offset": lambda m: -m["a0_error_deg"],
+    "probe_beta_offset": lambda m: -m["b0_error_deg"],
+    "probe_lever_arm": lambda m: -m["probe_error_m"][0],
+    "adp_time_offset": lambda m: 0.0,
+    "gps_lag": lambda m: 0.0,
+}
+
+
+def clean_addition(it: dict, draw: dict | None, negligible: dict) -> dict:
+    """One effect a clean flight's loop added: its estimate, the true correction of the
+    declaration (the mismatch draw's error, zero for what the data lack) and whether that
+    truth exceeds the effect's negligible size, which makes the addition a declaration
+    error found rather than a false alarm."""
+    key = CASES.get(it["effect"], (None, None, None))[2]
+    est = it["parameters"].get(key) if key else None
+    truth = DECLARATION_TRUTH[it["effect"]](draw) if draw and it["effect"] in \
+        DECLARATION_TRUTH else None
+    size = negligible.get(it["effect"], {}).get(key) if key else None
+    real = truth is not None and size is not None and abs(truth) > size
+    return {"effect": it["effect"], "estimate": est, "truth": truth, "negligible": size,
+            "real": real}
+
+
+def clean_alarms(seeds: list[int]) -> tuple[int, int, int]:
     """Iterations added on flights whose left-out effects are absent from the data.
 
     Left out: the flow-angle offsets, the probe lever-arm error and the ADP time offset (at
     zero: the nominal values declared are right); the GPS lag is zero in the data (so
-    absent from ``[model]`` and a candidate too).
+    absent from ``[model]`` and a candidate too). The declarations carry the mismatch draw's
+    errors (A0 and B0 N(0, 0.05 deg), the probe's position N(0, 2 cm)): an addition whose
+    true correction exceeds the effect's negligible size is a declaration error found, and
+    is counted apart from the false alarms. Returns (flights that added anything, flights
+    that added an effect not beyond its negligible size in truth, flights).
     """
-    alarms = 0
+    from processing.config import reference_aircraft
+    from processing.diagnostics.catalogue import catalogue
+    negligible = {c.name: c.negligible for c in catalogue(reference_aircraft())}
+    alarms = false_alarms = 0
     for seed in seeds:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
-            simulate("short", seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
+            s = simulate("short", seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
             override_model(tmp / "aircraft.toml")
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
-            alarms += bool(doc["iterations"])
-            tested = sorted(doc["tested"][0] if doc["tested"] else [],
-                            key=lambda r: r["p_value"])
-            smallest = ", ".join(f"{t['effect']} {t['p_value']:.2g}" for t in tested[:3])
-            lag = next((t for t in tested if t["effect"] == "gps_lag"), None)
-            lag_txt = (f"; gps_lag {lag['parameters']['ms']:+.2f} +- "
-                       f"{lag['uncertainty']['ms']:.2f} ms, p {lag['p_value']:.2g}")\
-                if lag else ""
-            small = "".join(f"; {n['effect']} significant but within its negligible size "
-                            f"{n['negligible']} (beyond it: p {n['beyond_negligible_p']:.2g})"
-                            for n in doc.get("negligible", []))
-            lag_txt += small + ("; nothing tested: " + ", ".join(sorted(
-                {d["stream"] for d in doc.get("degraded", [])})) + " degraded"
-                if not tested else "")
-            print(f"  clean seed {seed}: added {[i['effect'] for i in doc['iterations']]}; "
-                  f"smallest p: {smallest}{lag_txt}", flush=True)
-    return alarms, len(seeds)
+            fid = s["flights"][0]["flight_id"]
+            draw = json.loads((tmp / "truth" / fid / "meta.json").read_text()).get("mismatch")
+        added = [clean_addition(it, draw, negligible) for it in doc["iterations"]]
+        alarms += bool(added)
+        false_alarms += any(not a["real"] for a in added)
+        tested = sorted(doc["tested"][0] if doc["tested"] else [], key=lambda r: r["p_value"])
+        smallest = ", ".join(f"{t['effect']} {t['p_value']:.2g}" for t in tested[:3])
+        lag = next((t for t in tested if t["effect"] == "gps_lag"), None)
+        lag_txt = (f"; gps_lag {lag['parameters']['ms']:+.2f} +- "
+                   f"{lag['uncertainty']['ms']:.2f} ms, p {lag['p_value']:.2g}") if lag else ""
+        small = "".join(f"; {n['effect']} significant but within its negligible size "
+                        f"{n['negligible']} (beyond it: p {n['beyond_negligible_p']:.2g})"
+                        for n in doc.get("negligible", []))
+        lag_txt += small + ("; nothing tested: " + ", ".join(sorted(
+            {d["stream"] for d in doc.get("degraded", [])})) + " degraded"
+            if not tested else "")
+        what = "; ".join(
+            f"{a['effect']} {_fmt(a['estimate'])} (true correction {_fmt(a['truth'])}, "
+            f"{'beyond' if a['real'] else 'within'} its negligible size {a['negligible']})"
+            for a in added)
+        if added:
+            before = doc["initial"].get("true_error", {})
+            after = doc["iterations"][-1]["after"].get("true_error", {})
+            what += "; true error " + ", ".join(
+                f"{k} {_fmt(before.get(k))} -> {_fmt(after.get(k))}"
+                for k in ERRORS[:3])
+        print(f"  clean seed {seed}: added [{what}]; smallest p: {smallest}{lag_txt}",
+              flush=True)
+    return alarms, false_alarms, len(seeds)
 
 
 def lag_wind_change(seeds: list[int], lags_ms=(1.0, 2.0, 5.0)) -> list[dict]:
@@ -539,10 +584,14 @@ def main() -> None:
         rows += print_pairs(args.pairs)
     if args.clean:
         seeds = list(range(args.clean_start, args.clean_start + args.clean))
-        alarms, n = clean_alarms(seeds)
-        print(f"\nfalse alarms on {n} clean short flights (seeds {seeds[0]}-{seeds[-1]}) at "
-              f"alpha = 0.01 per iteration: {rate_ci(alarms, n)} (Clopper-Pearson 95 %), "
-              f"Wilson [{rate_ci(alarms, n, 'wilson').split('[')[1]}", flush=True)
+        alarms, false_alarms, n = clean_alarms(seeds)
+        head = f"on {n} clean short flights (seeds {seeds[0]}-{seeds[-1]}) at alpha = 0.01 " \
+            "per iteration"
+        for what, k in (("flights that added an effect", alarms),
+                        ("false alarms (an effect not beyond its negligible size in truth)",
+                         false_alarms)):
+            print(f"\n{what} {head}: {rate_ci(k, n)} (Clopper-Pearson 95 %), "
+                  f"Wilson [{rate_ci(k, n, 'wilson').split('[')[1]}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
 

@@ -36,11 +36,13 @@ With ``z(theta) ~ z0 + G theta``:
 
 from __future__ import annotations
 
+import warnings
 import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+from scipy import integrate, stats
+from scipy.signal import lfilter
 
 from processing.diagnostics.residual_tests import ResidualStream
 
@@ -226,21 +228,29 @@ SERIES_TERMS = 12
 
 
 def series_variance(u: np.ndarray, group: np.ndarray, time_s: np.ndarray | None,
-                    stream_of: np.ndarray | None, terms: int = SERIES_TERMS
-                    ) -> tuple[np.ndarray, float]:
-    """Long-run covariance of the sum of per-row score vectors ``u`` (N, p), and its
-    degrees of freedom (see the module docstring).
+                    stream_of: np.ndarray | None, terms: int = SERIES_TERMS,
+                    signature: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Long-run covariance of the sum of per-row score vectors ``u`` (N, p), and the
+    weights of the independent chi2(1) terms it is the sum of (in the metric ``I^-1``; see
+    the module docstring).
 
     Rows of one sample (``group``) are summed first: their correlation is the sample's. Per
     stream, ``Lambda_k = sum_i sqrt(2) cos(pi k x_i) u_i`` with ``x`` the sample's position in
-    the stream's span (by time, so gated epochs leave their gap), and
+    the stream (:func:`_series_position`), and
     ``V_s = sum_k Lambda_k Lambda_k' / K_s``; a stream of few samples uses fewer terms.
+    With the ``signature`` (rows' ``g``, the residuals ``e`` with ``u = -g e``, and ``I^-1``)
+    each stream's ``V_s`` is corrected for how the terms read the residuals' colour and
+    carries the weights of its terms (:func:`_series_moments`); without it each of a
+    stream's K terms weighs one K-th of its variance.
     """
     p = u.shape[1]
     t = group.astype(float) if time_s is None else time_s
     of = np.zeros(u.shape[0], dtype=object) if stream_of is None else stream_of
+    # scale-free weights of the parameters for the streams' shares of the variance
+    metric = np.linalg.pinv(u.T @ u) if u.size else np.zeros((p, p))
     v = np.zeros((p, p))
-    traces, dofs = [], []
+    weights = []
     for name in dict.fromkeys(of):
         rows = np.flatnonzero(of == name)
         order = rows[np.argsort(group[rows], kind="stable")]
@@ -250,19 +260,155 @@ def series_variance(u: np.ndarray, group: np.ndarray, time_s: np.ndarray | None,
         k_s = int(min(terms, per.shape[0] // 4))
         if k_s < 1:
             continue
-        span = max(float(ts.max() - ts.min()), 1e-9)
-        x = (ts - ts.min()) / span
+        x = _series_position(ts)
         phi = np.sqrt(2.0) * np.cos(np.pi * np.outer(np.arange(1, k_s + 1), x))
         lam = phi @ per
         v_s = lam.T @ lam / k_s
+        trace = float(np.trace(metric @ v_s))
+        w_s = np.full(k_s, trace / k_s)
+        if signature is not None:
+            g, e, info_inv = signature
+            bias, lam_w = _series_moments(phi, g[order], e[order], start, info_inv)
+            v_s = v_s * bias
+            w_s = trace * bias * lam_w / k_s
         v += v_s
-        traces.append(float(np.trace(v_s)))
-        dofs.append(k_s)
-    tr = np.asarray(traces)
-    if tr.sum() <= 0:
-        return v, 0.0
-    # Satterthwaite: a sum of scaled chi2(K_s)
-    return v, float(tr.sum() ** 2 / np.sum(tr**2 / np.asarray(dofs, float)))
+        weights.append(w_s)
+    return v, np.concatenate(weights) if weights else np.zeros(0)
+
+
+def satterthwaite_dof(weights: np.ndarray) -> float:
+    """Degrees of freedom of a chi2 matching the first two moments of ``sum w_i chi2(1)``."""
+    w = np.asarray(weights, float)
+    return float(w.sum() ** 2 / np.sum(w**2)) if w.size and np.sum(w**2) > 0 else 0.0
+
+
+#: below this the Imhof integral's precision ends (the score test's thresholds are far above)
+RATIO_TAIL_FLOOR = 1e-6
+
+
+def ratio_tail(statistic: float, weights: np.ndarray) -> float:
+    """P(Z0^2 / sum l_i Z_i^2 > statistic), Z iid N(0, 1), ``l`` the ``weights`` scaled to
+    sum 1: a one-parameter score statistic over its series variance (Imhof 1961: the
+    quadratic form ``Z0^2 - statistic sum l_i Z_i^2`` is positive). Where the weights are
+    equal this is the F(1, K) tail; unequal weights have a lighter lower tail than the
+    Satterthwaite chi2 (their few large terms are seldom all small)."""
+    w = np.asarray(weights, float)
+    w = w[w > 0]
+    if w.size == 0 or not np.isfinite(statistic):
+        return 1.0
+    if statistic <= 0:
+        return 1.0
+    lam = np.r_[1.0, -statistic * w / w.sum()]
+
+    def integrand(x):
+        theta = 0.5 * np.sum(np.arctan(lam * x))
+        rho = np.prod((1.0 + (lam * x) ** 2) ** 0.25)
+        return np.sin(theta) / (x * rho)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", integrate.IntegrationWarning)
+        val, _ = integrate.quad(integrand, 0.0, np.inf, limit=400)
+    p = float(min(max(0.5 + val / np.pi, 0.0), 1.0))
+    if p >= RATIO_TAIL_FLOOR:
+        return p
+    # beyond the integral's precision: the Satterthwaite F tail where it is smaller still
+    dof = satterthwaite_dof(w)
+    return min(RATIO_TAIL_FLOOR, float(stats.f.sf(statistic, 1, dof)) if dof > 0 else 1.0)
+
+
+#: a stream's gap longer than this many sample steps is closed in its series positions
+#: (twice the Newey-West window: the residuals' correlation does not reach across it)
+SERIES_GAP_STEPS = 2 * NEWEY_WEST_LAGS + 1
+
+
+def _series_position(ts: np.ndarray) -> np.ndarray:
+    """Position in [0, 1] of a stream's samples (sorted times, s) for its cosine terms:
+    by time, with every gap longer than ``SERIES_GAP_STEPS`` sample steps closed to
+    one step. A short gate leaves its gap; a stream that lives on separate stretches (the
+    level legs of a calibration flight) spends its terms on its samples, not on the hours
+    between them, where the residuals' correlation is gone anyway."""
+    dt = np.diff(ts)
+    if dt.size == 0:
+        return np.zeros(ts.size)
+    step = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 1.0
+    dt = np.where(dt > SERIES_GAP_STEPS * step, step, dt)
+    pos = np.r_[0.0, np.cumsum(dt)]
+    return pos / max(float(pos[-1]), 1e-9)
+
+
+#: set False to read the series variance as if the residuals were white and the signature
+#: spread evenly (K degrees of freedom, no colour correction), to measure what it does
+SERIES_MOMENTS = True
+
+
+def _ar1_correlate(x: np.ndarray, rho: float) -> np.ndarray:
+    """``R x`` for the AR(1) correlation ``R_ij = rho^|i-j|`` along axis 0 (two passes of a
+    first-order recursion instead of the n x n matrix)."""
+    if rho <= 0.0:
+        return x
+    fwd = lfilter([1.0], [1.0, -rho], x, axis=0)
+    bwd = lfilter([1.0], [1.0, -rho], x[::-1], axis=0)[::-1]
+    return fwd + bwd - x
+
+
+def _series_moments(phi: np.ndarray, g: np.ndarray, e: np.ndarray, start: np.ndarray,
+                    info_inv: np.ndarray) -> tuple[float, float]:
+    """How one stream's series variance reads its residuals: the factor that makes its
+    expectation the score's variance, and the eigenvalues of ``A`` scaled to sum K (the
+    weights of the variance's independent chi2(1) terms; all 1 for K equal terms).
+
+    ``A`` is the covariance of the terms ``Lambda`` (in the metric ``I^-1``) when the
+    residuals (rows of one sample: its components) are AR(1) along the samples with the
+    lag-one correlation ``e`` shows, seen through the fit that made ``e``: ``Lambda = Phi
+    G (I - P) z`` with ``P`` the projection on the stream's ``g``. The score's variance
+    is ``g' R g`` and the series variance's expectation ``tr(A) / K``.
+
+    * With a signature spread evenly and white residuals ``A = n I``: factor 1, K equal
+      terms.
+    * A signature that lives in part of the stream only (the one turn of a short flight
+      carries a flow-angle offset) makes the K cosines there far from orthogonal: the terms
+      are correlated, a few carry the variance; at the stream's ends, where every
+      cosine is 1, the series reads the variance twice.
+    * Coloured residuals put less power in the K terms than at the signature's own
+      frequencies near zero: the series reads the variance short, and its terms are
+      unequal.
+
+    The AR(1) shape only corrects the non-parametric series; its scale stays the data's.
+    """
+    if not SERIES_MOMENTS:
+        return 1.0, float(phi.shape[0])
+    n = start.size
+    counts = np.diff(np.r_[start, e.size])
+    comp = np.arange(e.size) - np.repeat(start, counts)
+    sample = np.repeat(np.arange(n), counts)
+    es = np.zeros((n, int(comp.max()) + 1))
+    gs = np.zeros(es.shape + (g.shape[1],))
+    es[sample, comp] = e
+    gs[sample, comp] = g
+    den = float(np.sum(es**2))
+    rho = float(np.sum(es[1:] * es[:-1]) / den) if den > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.99)
+    w, q = np.linalg.eigh(info_inv)
+    h = gs @ (q * np.sqrt(np.clip(w, 0.0, None)))  # (n, comp, p): g' I^-1 g = h' h
+
+    def residual_maker(y):  # (I - P) y: what the fit leaves of y, P the projection on g
+        return y - np.einsum("ncq,qk->nck", h, np.einsum("ncq,nck->qk", h, y))
+
+    a = np.zeros((phi.shape[0], phi.shape[0]))
+    score_var = 0.0
+    for m in range(h.shape[2]):
+        col = h[:, :, m]
+        if not np.any(col):
+            continue
+        x = residual_maker(phi.T[:, None, :] * col[:, :, None])  # (n, comp, K)
+        a += np.einsum("nck,ncj->kj", x, residual_maker(_ar1_correlate(x, rho)))
+        score_var += float(np.sum(col * _ar1_correlate(col, rho)))
+    k = phi.shape[0]
+    tr_a = float(np.trace(a))
+    if tr_a <= 0 or score_var <= 0:
+        return 1.0, np.ones(k)
+    lam = np.clip(np.linalg.eigvalsh(a), 0.0, None)
+    return score_var * k / tr_a, lam * k / max(float(lam.sum()), 1e-300)
 
 
 def score_test(effect: str, names: list[str], sens: Sensitivity, terms: int = SERIES_TERMS
@@ -281,11 +427,16 @@ def score_test(effect: str, names: list[str], sens: Sensitivity, terms: int = SE
     v0 = newey_west(-g * z[:, None], sens.group, NEWEY_WEST_LAGS)
     w0 = float(s @ np.linalg.pinv(v0) @ s)
     p0 = float(stats.chi2.sf(w0, p))
-    v1, dof = series_variance(-g * (z + g @ theta)[:, None], sens.group, sens.time_s,
-                              sens.stream_of, terms)
+    v1, weights = series_variance(-g * (z + g @ theta)[:, None], sens.group, sens.time_s,
+                                  sens.stream_of, terms,
+                                  signature=(g, z + g @ theta, info_inv))
     w1 = float(s @ np.linalg.pinv(v1) @ s)
+    dof = satterthwaite_dof(weights)
     d2 = dof - p + 1
-    p1 = float(stats.f.sf(w1 * d2 / (dof * p), p, d2)) if d2 > 0 else 1.0
+    if p == 1:
+        p1 = ratio_tail(w1, weights)
+    else:
+        p1 = float(stats.f.sf(w1 * d2 / (dof * p), p, d2)) if d2 > 0 else 1.0
     v, w, v_dof = (v0, w0, float("inf")) if p0 <= p1 else (v1, w1, dof)
     cov = info_inv @ v @ info_inv
     return ScoreResult(
