@@ -24,9 +24,11 @@ With ``z(theta) ~ z0 + G theta``:
     orthonormal-series estimator: per stream the per-sample contributions projected on the
     first ``SERIES_TERMS`` cosines of the stream's span, so ``V1`` is read from the
     residuals' lowest frequencies, where a red spectrum (mesoscale motion, long turbulence,
-    the lag process) puts its power. With K terms ``W (K - p + 1) / (K p)`` is
-    F(p, K - p + 1) under "no such effect" (Sun 2013, fixed-smoothing asymptotics); several
-    streams add their ``V1`` and combine their degrees of freedom as Satterthwaite's. Where
+    the lag process) puts its power. With K equal terms ``W (K - p + 1) / (K p)`` is
+    F(p, K - p + 1) under "no such effect" (Sun 2013, fixed-smoothing asymptotics). The
+    terms are weighed by how they read the signature and the residuals' colour
+    (:func:`_series_moments`); one parameter's p-value is then the exact tail of the ratio
+    (:func:`ratio_tail`), several parameters' the F with Satterthwaite's degrees. Where
     the chain answers the effect non-linearly (a 90 ms GPS lag whose epochs the filter
     gates, a 0.5 m lever arm), the one step about zero leaves most of the effect in
     ``z0 + G theta`` and ``V1`` is the inflated one.
@@ -376,7 +378,7 @@ def _series_moments(phi: np.ndarray, g: np.ndarray, e: np.ndarray, start: np.nda
     The AR(1) shape only corrects the non-parametric series; its scale stays the data's.
     """
     if not SERIES_MOMENTS:
-        return 1.0, float(phi.shape[0])
+        return 1.0, np.ones(phi.shape[0])
     n = start.size
     counts = np.diff(np.r_[start, e.size])
     comp = np.arange(e.size) - np.repeat(start, counts)
