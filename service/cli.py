@@ -82,8 +82,10 @@ def cmd_diagnose(args) -> int:
                         truth_dir=args.truth, alpha=args.alpha, soundings=soundings,
                         workers=args.workers):
         added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
+        blind = ", ".join(u["effect"] for u in doc.get("untestable", []))
         print(f"{doc['flight_id']}: {added or 'no effect added'}; "
-              f"unexplained: {len(doc['unexplained'])} stream(s)")
+              f"unexplained: {len(doc['unexplained'])} stream(s)"
+              + (f"; not testable on this flight: {blind}" if blind else ""))
     return 0
 
 

@@ -538,3 +538,21 @@ def test_an_addition_that_moves_the_mean_vertical_wind_from_zero_is_said():
     assert vertical_wind_objection(near, ChainRun({}, extra={"mean_vertical_wind_ms": 0.12})) \
         is None
     assert vertical_wind_objection(ChainRun({}), near) is None
+
+
+def test_a_candidate_the_flight_cannot_show_is_named_not_silent(tmp_path):
+    """A candidate whose only stream this flight lacks (a housing lag without calibration
+    legs) has no signature to test: the diagnosis lists it with the stream and why, and the
+    report's first lines say so, rather than leaving it out of the tested rows silently."""
+    blind = Candidate("housing", ["s"], [1.0], ["level_legs"], "temperature ~ dT/dt",
+                      _fixed("housing", "s"), _fixed("housing", "s"),
+                      lambda c: "housing" in c.model)
+    chain = ToyChain(toy_data(1, 0.0, 0.0))
+    doc = diagnose_flight(SimpleNamespace(flight_id="toy"), ToyConfig(), None, tmp_path,
+                          candidates=toy_catalogue() + [blind], chain=chain)
+    assert doc["untestable"] == [{"effect": "housing",
+                                  "streams": {"level_legs": "absent on this flight"}}]
+    assert "housing" not in {r["effect"] for r in doc["tested"][0]}
+    head = _summary_lines(tmp_path)
+    assert "not testable on this flight (nothing here would show them): housing (level_legs: "\
+        "absent on this flight)" in head

@@ -324,6 +324,21 @@ def repair_probes(chain: Chain, config: Any, base: ChainRun, pending: list[Candi
     return out
 
 
+def untestable_entry(cand: Candidate, base: ChainRun) -> dict:
+    """Why a candidate has no usable signature on this flight, stream by stream: absent
+    (the flight lacks what makes it: no calibration legs, no carrier phase), degraded, or
+    present but not moved by the effect."""
+    why = {}
+    for name in cand.streams:
+        if name not in base.streams:
+            why[name] = "absent on this flight"
+        elif name in base.degraded:
+            why[name] = f"degraded ({base.degraded[name]})"
+        else:
+            why[name] = "not changed by the effect"
+    return {"effect": cand.name, "streams": why}
+
+
 def _rss(run: ChainRun, streams: list[str]) -> float:
     """Sum of squared normalised residuals over a candidate's streams."""
     return float(sum(np.nansum(run.streams[n].normalised[run.streams[n].valid()] ** 2)
@@ -520,6 +535,7 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     history: list = []  # (candidate, estimate) in the order added
     added_results: list = []
     iterations, tested_log, rejected, refused, negligible = [], [], [], [], []
+    untestable: list[dict] = []
     for it in range(max_iterations):
         pending = [c for c in catalogue if not c.in_model(config)]
         if not pending:
@@ -529,6 +545,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         for cand, res, sens in probe_all(pchain, config, pbase, pending, workers):
             if res is not None:
                 results.append((cand, res, sens))
+            elif it == 0:
+                untestable.append(untestable_entry(cand, pbase))
         repairs = {}
         if pbase.degraded:
             for cand, res, sens, fixed in repair_probes(pchain, config, pbase, pending,
@@ -686,6 +704,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "initial": initial,
         # significant, but refined to within the effect's negligible size: not added
         "negligible": negligible,
+        # candidates this flight could not test: none of their streams carries them
+        "untestable": untestable,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at
         "final_estimates": {c.name: est for c, est in history},

@@ -184,9 +184,15 @@ def summary_html(doc: dict) -> str:
                         f"in the model: {html.escape(d['reason'])}, so it was not added"
                         for d in doc.get("degraded", []) if d.get("effect"))
     bad = "; ".join(x for x in (bad, refused) if x) or "none (every stage ok)"
+    blind = "; ".join(
+        f"<b>{html.escape(u['effect'])}</b> (" + ", ".join(
+            f"{html.escape(k)}: {html.escape(v)}" for k, v in u["streams"].items()) + ")"
+        for u in doc.get("untestable", []))
+    blind = (f"<li>not testable on this flight (nothing here would show them): {blind}</li>"
+             if blind else "")
     return (f"<ul id='summary'><li>found: {found}</li>"
             f"<li>changed in the products (final minus starting model): {changed}</li>{truth}"
-            f"<li>unexplained: {left}</li><li>degraded stages: {bad}</li></ul>")
+            f"<li>unexplained: {left}</li>{blind}<li>degraded stages: {bad}</li></ul>")
 
 
 def write_html(doc: dict, folder: Path) -> Path:
