@@ -556,3 +556,30 @@ def test_a_candidate_the_flight_cannot_show_is_named_not_silent(tmp_path):
     head = _summary_lines(tmp_path)
     assert "not testable on this flight (nothing here would show them): housing (level_legs: "\
         "absent on this flight)" in head
+
+
+def test_a_vertical_wind_that_lifts_the_aircraft_is_the_air_not_an_error():
+    """Turbulence drives the aircraft: an updraft raises the lift, so the vertical
+    acceleration follows w with a negative accel_down (indep102: r = -0.31 for the true w,
+    whose measured error is 0.019 m/s RMS). That correlation is stated as the air's, not
+    listed as unexplained; the opposite sign, which no gust gives, still is."""
+    from processing.diagnostics.loop import unexplained
+    from processing.diagnostics.streams import AIR_RESPONSE
+
+    rng = np.random.default_rng(5)
+    t = np.arange(1800.0)
+    w = rng.normal(size=t.size)
+    vals = np.column_stack([rng.normal(size=t.size), rng.normal(size=t.size), w])
+    meta = {"std": [1.0, 1.0, 1.0], "air_response": AIR_RESPONSE}
+    for sign, listed in ((-1.0, False), (1.0, True)):
+        a_down = sign * 0.6 * w + rng.normal(size=t.size)
+        ctx = pd.DataFrame({"manoeuvre": "level", "accel_down_ms2": a_down})
+        st = ResidualStream("wind", t, vals, np.ones_like(vals), ["u", "v", "w"], ctx, 1.0, meta)
+        air: list = []
+        left = unexplained(ChainRun({"wind": st}), air_response=air)
+        assert bool(left) is listed
+        assert bool(air) is not listed
+        if not listed:
+            assert (air[0]["stream"], air[0]["component"], air[0]["column"]) == \
+                ("wind", "w", "accel_down_ms2")
+            assert air[0]["r"] == pytest.approx(-0.6 / np.sqrt(1.36), abs=0.05)

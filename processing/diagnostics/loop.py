@@ -389,7 +389,7 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
 
 
 def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
-                min_bias: float = 0.05) -> list[dict]:
+                min_bias: float = 0.05, air_response: list | None = None) -> list[dict]:
     """Streams whose residuals still fail, named by stream, component, band and manoeuvre.
 
     A stream with a predicted covariance (filter innovations) fails when its NIS is well
@@ -399,7 +399,10 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
     motion (a correlation of at least ``min_r`` with a body rate or an acceleration). Colour
     alone is not a failure here: residuals of smoothed processes and of the air's own
     turbulence are coloured by nature; it is named where a failure is reported. Streams of a
-    degraded stage are left out (:func:`degraded_list` names them).
+    degraded stage are left out (:func:`degraded_list` names them). A correlation with the
+    sign the air itself gives (a stream's ``air_response``: the vertical wind with the
+    vertical acceleration, the aircraft's response to gusts) is not a failure; it goes to
+    ``air_response`` when a list is given, for the report to state.
     """
     out = []
     for name, st in run.streams.items():
@@ -414,8 +417,14 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
                   if v["mean"] and v["mean"]["p_value"] < p_floor
                   and abs(v["mean"]["mean"]) >= min_bias]
         expected = set(st.meta.get("expected_motion", []))
+        air = st.meta.get("air_response", {})
         motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r
                   and m["column"] not in expected]
+        by_air = [m for m in motion
+                  if np.sign(m["r"]) == air.get((m["component"], m["column"]), 0)]
+        motion = [m for m in motion if m not in by_air]
+        if air_response is not None:
+            air_response.extend({"stream": name, **m} for m in by_air)
         if not (bad_nis or biased or motion):
             continue
         out.append(_failure(name, t, bad_nis, biased, motion, p_floor))
@@ -663,7 +672,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             history[-1] = (cand, dict(iterations[-1]["parameters"]))
         if on_iteration is not None:
             on_iteration(iterations[-1], run_before, run)
-    left = unexplained(run)
+    air: list[dict] = []
+    left = unexplained(run, air_response=air)
     for r in rejected:
         stream = ", ".join(next(c.streams for c in catalogue if c.name == r["effect"]))
         left.append({"stream": stream,
@@ -706,6 +716,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "negligible": negligible,
         # candidates this flight could not test: none of their streams carries them
         "untestable": untestable,
+        # motion the residuals follow with the sign the air itself gives (gust response)
+        "air_response": air,
         "final_model": getattr(config, "model", None),
         # after the re-estimations: what each added effect's value ended at
         "final_estimates": {c.name: est for c, est in history},

@@ -190,6 +190,13 @@ def summary_html(doc: dict) -> str:
         for u in doc.get("untestable", []))
     blind = (f"<li>not testable on this flight (nothing here would show them): {blind}</li>"
              if blind else "")
+    air = "; ".join(f"<b>{html.escape(a['stream'])}</b> {html.escape(a['component'])} with "
+                    f"{html.escape(a['motion'])}: r = {a['r']:+.2f}"
+                    for a in doc.get("air_response", []))
+    if air:
+        blind += (f"<li>follows the aircraft's motion as the air makes it (the aircraft's "
+                  f"response to gusts, not counted as unexplained; a wind error of the same "
+                  f"sign would look alike): {air}</li>")
     return (f"<ul id='summary'><li>found: {found}</li>"
             f"<li>changed in the products (final minus starting model): {changed}</li>{truth}"
             f"<li>unexplained: {left}</li>{blind}<li>degraded stages: {bad}</li></ul>")

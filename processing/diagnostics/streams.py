@@ -221,7 +221,16 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
             np.ones(3)
     return ResidualStream("wind", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
                           manoeuvre_context(nav, t), rate_hz=1.0 / WIND_BLOCK_S,
-                          meta={"std": np.asarray(std).tolist()})
+                          meta={"std": np.asarray(std).tolist(),
+                                "air_response": AIR_RESPONSE})
+
+
+#: (component, motion column) -> sign of the correlation the air itself gives the wind with
+#: the aircraft's motion: an updraft raises the angle of attack and the lift, so the
+#: aircraft accelerates up (accel_down < 0) while w > 0. In turbulence the wind follows
+#: this motion because the motion follows the air; a wind error proportional to the
+#: vertical acceleration with that sign would look the same.
+AIR_RESPONSE = {("w", "accel_down_ms2"): -1}
 
 
 def temperature_level_stream(temp: pd.DataFrame, segments: list[dict],
