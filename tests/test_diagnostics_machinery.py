@@ -514,6 +514,30 @@ def test_motion_a_stream_carries_by_construction_is_not_unexplained():
     assert unexplained(ChainRun({"probe_rigid": st})) == []
 
 
+def test_a_motion_that_only_goes_with_the_expected_one_is_not_counted_again():
+    """In a steady turn the pitch rate goes with the load factor (q = g tan(phi) sin(phi) /
+    V): a rigid-wing residual that follows the load factor by construction also correlates
+    with the pitch rate (indep102, turn_30: r = +0.36), and is not listed for it; a residual
+    that follows the pitch rate on its own still is."""
+    from processing.diagnostics.loop import unexplained
+
+    rng = np.random.default_rng(6)
+    t = np.arange(3600.0)
+    load = np.where((t // 300) % 2 == 0, 0.5, -0.5) + 0.3 * rng.normal(size=t.size)
+    q = 0.8 * load + 0.3 * rng.normal(size=t.size)
+    ctx = pd.DataFrame({"manoeuvre": "turn_30", "accel_down_ms2": -load, "q_dps": q})
+    meta = {"std": [1.0, 1.0], "expected_motion": ["accel_down_ms2"]}
+    for follows, listed in ((load, False), (q - 0.8 * load, True)):
+        vals = np.column_stack([rng.normal(size=t.size), 2.0 * follows +
+                                rng.normal(size=t.size)])
+        st = ResidualStream("probe_rigid", t, vals, np.ones_like(vals), ["x", "y"], ctx, 1.0,
+                            meta)
+        left = unexplained(ChainRun({"probe_rigid": st}))
+        assert bool(left) is listed, left
+        if listed:
+            assert left[0]["motion"][0]["motion"] == "pitch rate"
+
+
 class WindToyChain(ToyChain):
     """The toy with a 'vertical wind' whose flight mean the lag model moves: 1 mm/s per ms
     of lag in the model (so the lag found moves it ~0.07 m/s away from zero)."""

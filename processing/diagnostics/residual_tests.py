@@ -127,22 +127,43 @@ MOTION = {"p_dps": "roll rate", "q_dps": "pitch rate", "r_dps": "yaw rate",
           "accel_down_ms2": "vertical acceleration"}
 
 
+def _partial_out(x: np.ndarray, controls: np.ndarray | None) -> np.ndarray:
+    """``x`` less its least-squares fit on ``controls`` (and a constant), where finite."""
+    if controls is None:
+        return x
+    a = np.column_stack([np.ones(x.shape[0]), controls])
+    ok = np.isfinite(x) & np.all(np.isfinite(a), axis=1)
+    out = np.full(x.shape, np.nan)
+    if ok.sum() > a.shape[1]:
+        coef, *_ = np.linalg.lstsq(a[ok], x[ok], rcond=None)
+        out[ok] = x[ok] - a[ok] @ coef
+    return out
+
+
 def motion_correlation(z: np.ndarray, context: pd.DataFrame | None, components: list[str],
-                       max_lag: int = 50) -> list[dict]:
+                       max_lag: int = 50, control: list[str] | None = None) -> list[dict]:
     """Correlation of each normalised residual component with the aircraft's own motion.
 
     The classic check of an air-data system (pitch and yaw oscillations in still air): a
     correct model leaves a wind that does not follow the aircraft's rates and accelerations.
     The p-value uses Fisher's z with an effective sample size from both series'
     autocorrelations (Bartlett), since both are smooth. Rows: component, regressor, r, p.
+    With ``control`` (motion columns the stream carries by construction) the correlations
+    are partial: the residual and each other motion are taken less their fit on those
+    columns, so a motion that only co-varies with them (the pitch rate of a steady turn with
+    its load factor) is not counted again.
     """
     if context is None:
         return []
+    ctrl = [c for c in (control or []) if c in context]
+    controls = context[ctrl].to_numpy(float) if ctrl else None
+    z = np.column_stack([_partial_out(z[:, k], controls) for k in range(z.shape[1])]) \
+        if controls is not None else z
     out = []
     for col, label in MOTION.items():
-        if col not in context:
+        if col not in context or col in ctrl:
             continue
-        x = context[col].to_numpy(float)
+        x = _partial_out(context[col].to_numpy(float), controls)
         for k, comp in enumerate(components):
             zk = z[:, k]
             ok = np.isfinite(x) & np.isfinite(zk)
@@ -172,7 +193,8 @@ def manoeuvre_breakdown(z: np.ndarray, context: pd.DataFrame | None) -> list[dic
 
 
 def stream_tests(stream: ResidualStream, lags: int = 20) -> dict:
-    """All tests of one stream: per component and jointly."""
+    """All tests of one stream: per component and jointly; the motion correlations are
+    partial on the motions the stream carries by construction (``meta["expected_motion"]``)."""
     ok = stream.valid()
     z = stream.normalised[ok]
     vals = stream.values[ok]
@@ -192,7 +214,8 @@ def stream_tests(stream: ResidualStream, lags: int = 20) -> dict:
         "components": comps,
         "nis": nis_test(z) if z.size else {},
         "by_manoeuvre": manoeuvre_breakdown(z, ctx) if z.size else [],
-        "motion": motion_correlation(z, ctx, stream.components) if z.size else [],
+        "motion": motion_correlation(z, ctx, stream.components,
+                                     control=stream.meta.get("expected_motion")) if z.size else [],
     }
 
 
