@@ -172,9 +172,14 @@ def _lag_parameters(config, time_s, therm_c, tas_ms, cp, alt_m, options):
         time_s, alt_m, tas_ms, options.alt_tolerance_m, options.min_speed_change_ms,
         options.segment_settle_s)
     fixed = {k: v for k, v in known.items() if v is not None}
+    # A recovery factor the configuration declares is the heating efficiency of Eq. 78:
+    # fitted beside lambda_e and alpha it takes up part of the lag on a leg with few speed
+    # changes (indep101: eta 0.61 for 0.70, temperature error 0.23 degC; held, 0.11).
+    recovery, source = _recovery(config)
+    fit_eta = options.fit_eta and source != "configured"
     try:
         fit = fit_housing_lag(time_s, therm_c, tas_ms, cp, segments, tc.lambda_s,
-                              options.method, options.fit_eta, RECOVERY_AIMMS,
+                              options.method, fit_eta, recovery,
                               options.cutoff_hz, options.order, options.max_gap_s, fixed,
                               alt_m=alt_m)
     except ValueError as exc:
