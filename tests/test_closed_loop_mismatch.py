@@ -1,0 +1,56 @@
+"""The closed loop on flights that do not share the filters' models (mismatch variants).
+
+Each case is the validation grid's first case (``python -m validation.closed_loop``: the
+calibration flight, mismatch seed 100, every other effect present and declared with a user's
+realistic errors): the left-out effect must be named first and estimated within the issue's
+tolerance. The grid's rates over 5 seeds per magnitude are in docs/diagnostics.md; these are
+single flights, so they test the path, not the rate.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from validation.closed_loop import CLEAN_LEFT_OUT, CLEAN_OFF, run_case
+
+#: (effect, value, tolerance of the estimate against the truth, in the row's units)
+CASES = [
+    ("gps_lag", 70.0, 5.0),  # ms (the lag's mean over the flight is the truth)
+    ("probe_alpha_offset", 0.5, 0.1),  # deg
+    ("probe_beta_offset", 0.4, 0.1),  # deg
+    ("adp_time_offset", 40.0, 5.0),  # ms
+    ("probe_lever_arm", 0.5, 0.1),  # m, fore-aft
+    ("recovery_factor", 0.78, 0.02),  # delta from the declared 0.70
+]
+
+
+@pytest.mark.parametrize(("effect", "value", "tolerance"), CASES)
+def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, tolerance):
+    row = run_case(effect, value, 100, "calibration")
+    assert row["first_ok"], row["found"]
+    assert row["estimate"] == pytest.approx(row["truth"], abs=tolerance)
+    target = "temperature_rms_c" if effect == "recovery_factor" else "wind_horizontal_rms_ms"
+    assert row["after"][target] < row["before"][target]
+
+
+def test_an_undeclared_housing_lag_is_fitted_within_ten_percent():
+    """lambda_e from the calibration legs within 10 % of the truth (1.3 % measured), with
+    the heating efficiency held at the declared recovery factor."""
+    row = run_case("housing_lag", 0.0155, 100, "calibration")
+    assert row["first_ok"], row["found"]
+    assert row["state_error_rms"] < 0.1 * row["state_truth_rms"]
+    assert row["after"]["temperature_rms_c"] < 0.25 * row["before"]["temperature_rms_c"]
+
+
+@pytest.mark.parametrize("seed", [498, 515])
+def test_a_clean_mismatch_flight_adds_nothing(tmp_path, seed):
+    """Two of the clean short flights where the series variance read as equal terms added a
+    flow-angle offset (+0.13 and +0.16 deg against true B0 errors of +0.005 and +0.009)."""
+    from processing.diagnostics.run import diagnose
+    from processing.simulation.run import simulate
+
+    simulate("short", seed, tmp_path, CLEAN_OFF, CLEAN_LEFT_OUT, mismatch=True)
+    doc = diagnose(tmp_path / "drive", tmp_path / "report",
+                   aircraft=tmp_path / "aircraft.toml")[0]
+    assert doc["iterations"] == [], [(i["effect"], i["p_value"]) for i in doc["iterations"]]
+    assert {t["effect"] for t in doc["tested"][0]} >= set(CLEAN_LEFT_OUT)
