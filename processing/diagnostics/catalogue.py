@@ -34,6 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from processing.airdata import RECOVERY_AIMMS
 from processing.config import AircraftConfig, ConfigError
 from processing.diagnostics.loop import Candidate
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
@@ -91,8 +92,12 @@ def _probe_offset(attr: str, effect: str):
 
 
 def _recovery(cfg, values):
+    """The recovery factor the temperature stage uses plus ``delta``: with the effect off
+    that is the nominal 0.70, not the value declared beside it (a declared 0.7125 left out
+    of the model would otherwise put a 0.0125 step into every nudge of 0.01)."""
     out = _copy(cfg)
-    out.temperature.recovery = cfg.temperature.recovery + values["delta"]
+    used = cfg.temperature.recovery if cfg.models("recovery_factor") else RECOVERY_AIMMS
+    out.temperature.recovery = used + values["delta"]
     out.model["recovery_factor"] = True
     return out
 
