@@ -14,6 +14,8 @@ from pathlib import Path
 
 import tomli_w
 
+from processing.airdata import RECOVERY_AIMMS
+
 #: effect -> (aircraft.toml table, key, the estimate's parameter) of a value the loop adds
 ADDED_TO = {
     "probe_alpha_offset": ("probe", "a0_deg", "deg"),
@@ -36,7 +38,10 @@ def loop_calibration(work: Path, aircraft: Path, effects: list[str]) -> tuple[di
     found = {k: v for k, v in doc.get("final_estimates", {}).items() if k in effects}
     for name in effects:
         table, key, par = ADDED_TO[name]
-        value = float(data.get(table, {}).get(key, 0.0))
+        # the loop ran with the effect off: its estimate is from the value then in use,
+        # for the recovery factor the nominal one rather than the value declared beside it
+        value = RECOVERY_AIMMS if name == "recovery_factor" else \
+            float(data.get(table, {}).get(key, 0.0))
         data.setdefault(table, {})[key] = value + float(found.get(name, {}).get(par, 0.0))
         data["model"][name] = True
     return found, data

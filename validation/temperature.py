@@ -130,8 +130,9 @@ def recovery_from_the_loop(cal: dict) -> float:
     toml = write_toml(data, folder / "aircraft_housing_estimated.toml")
     found, tables = loop_calibration(folder, toml, ["recovery_factor"])
     recovery = tables["temperature"]["recovery"]
-    print(f"  closed loop on the calibration flight, recovery factor left to it: declared "
-          f"{declared:.4f}, found {found or 'nothing'}, so {recovery:.4f} (true 0.70)")
+    print(f"  closed loop on the calibration flight, recovery factor left to it (nominal 0.70 "
+          f"in use; declared {declared:.4f}), found {found or 'nothing'}, so {recovery:.4f} "
+          "(true 0.70)")
     return recovery
 
 
