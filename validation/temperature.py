@@ -10,9 +10,10 @@ ingest decodes it, the temperature stage and the radiosonde stage run with the
 aircraft.toml the simulator declares (thermistor constant, recovery factor and housing
 parameters as a user knows them, with their calibration errors, or no housing parameters),
 and the results are compared with the truth tables; the descent flight is also processed
-with the installation's values from the calibration flight (lambda_e and alpha estimated
-there, the recovery factor from the closed loop), as a user carries a calibration over to
-the next flights (``--no-calibrate`` skips it). Printed:
+with the installation's values from the calibration flight (the recovery factor from the
+closed loop, lambda_e and alpha refitted there with it: the housing fit holds the heating
+efficiency at the recovery factor in use), as a user carries a calibration over to the next
+flights (``--no-calibrate`` skips it). Printed:
 
 * static temperature error RMS against the truth, level flight and climbs/descents,
   corrected and uncorrected ('calibration' and 'sonde_descent');
@@ -116,7 +117,7 @@ def calibration(seed: int, work: Path, mismatch: bool) -> dict:
           + ", ".join(f"{k} {noise['input_rms_c'][k]:.4f} -> {v:.4f}"
                       for k, v in noise["output_rms_c"].items()) + " degC")
     return {"lambda_e": rep["lambda_e"], "alpha_housing": rep["alpha"],
-            "folder": work / f"calibration_{seed}"}
+            "folder": work / f"calibration_{seed}", "state": state}
 
 
 def recovery_from_the_loop(cal: dict) -> float:
@@ -134,6 +135,23 @@ def recovery_from_the_loop(cal: dict) -> float:
           f"in use; declared {declared:.4f}), found {found or 'nothing'}, so {recovery:.4f} "
           "(true 0.70)")
     return recovery
+
+
+def installation_from_the_loop(cal: dict) -> dict:
+    """The calibration flight's housing constants fitted with the recovery factor the loop
+    leaves (the fit holds the heating efficiency at the recovery in use, so the two belong
+    together), and that recovery factor."""
+    recovery = recovery_from_the_loop(cal)
+    state = cal["state"]
+    cfg = dataclasses.replace(state.config, temperature=dataclasses.replace(
+        state.config.temperature, recovery=recovery, lambda_e=None, alpha_housing=None),
+        model={**state.config.model, "recovery_factor": True})
+    refit = FlightState(state.flight, cfg, state.soundings)
+    run_temperature(refit)
+    rep = refit.report["temperature"]
+    print(f"  housing constants refitted with it: lambda_e {rep['lambda_e']:.5f} 1/s, alpha "
+          f"{rep['alpha']:.4f}")
+    return {"lambda_e": rep["lambda_e"], "alpha_housing": rep["alpha"], "recovery": recovery}
 
 
 def sonde(seed: int, work: Path, mismatch: bool, installation: dict | None = None) -> None:
@@ -187,8 +205,7 @@ def main(argv=None) -> None:
         cal = calibration(args.seed_calibration, Path(tmp), not args.nominal)
         installation = None
         if not args.no_calibrate:
-            installation = {"lambda_e": cal["lambda_e"], "alpha_housing": cal["alpha_housing"],
-                            "recovery": recovery_from_the_loop(cal)}
+            installation = installation_from_the_loop(cal)
         sonde(args.seed_sonde, Path(tmp), not args.nominal, installation)
 
 
