@@ -8,9 +8,9 @@ lag-free thermistor temperature must follow the ideal signal of Eq. 78,
     T_i = T_0 + eta V_i^2 / (2 c_p),
 
 with T_0 per segment and the heating efficiency eta (0.70 from the wind tunnel) either
-fixed or fitted, shared by all segments (the temperature stage holds it at the recovery
-factor it removes the heating with, ``TemperatureOptions.housing_fit_eta`` fits it: on a leg
-with few speed changes a free eta takes up part of the lag). lambda_e and alpha minimise
+fixed or fitted, shared by all segments (the temperature stage holds it at a recovery
+factor the configuration declares and fits it where none is modelled; on a leg with few
+speed changes a free eta takes up part of the lag). lambda_e and alpha minimise
 the cost of Eq. 70, ``S = sum (T'_i - T_i)^2`` with T' the deconvolved thermistor record
 (lambda_s fixed). T_0 and eta enter linearly and are solved for exactly at every
 (lambda_e, alpha) (variable projection), so the search is over the two lag parameters only.

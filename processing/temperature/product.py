@@ -126,8 +126,8 @@ class TemperatureOptions:
     method: str = "robust"
     #: the calibration residuals' T_0 + eta V^2 / (2 c_p) fits eta (what is left is the lag)
     fit_eta: bool = True
-    #: the housing fit fits eta beside lambda_e and alpha (the paper's choice) instead of
-    #: holding it at the recovery factor the stage uses
+    #: the housing fit fits eta beside lambda_e and alpha (the paper's choice) also where
+    #: the configuration declares the recovery factor, instead of holding it there
     housing_fit_eta: bool = False
     alt_tolerance_m: float = 25.0
     min_speed_change_ms: float = 15.0
@@ -176,14 +176,16 @@ def _lag_parameters(config, time_s, therm_c, tas_ms, cp, alt_m, options):
         time_s, alt_m, tas_ms, options.alt_tolerance_m, options.min_speed_change_ms,
         options.segment_settle_s)
     fixed = {k: v for k, v in known.items() if v is not None}
-    # The heating efficiency of Eq. 78 is the recovery factor the stage removes the heating
-    # with: fitted beside lambda_e and alpha it takes up part of the lag on a leg with few
-    # speed changes (indep101: eta 0.61 for 0.70, temperature error 0.23 degC; held, 0.11),
-    # and the lag constants would not belong to the recovery the product uses.
-    recovery, _ = _recovery(config)
+    # The heating efficiency of Eq. 78 is the recovery factor: one the configuration declares
+    # is held (fitted beside lambda_e and alpha it takes up part of the lag on a leg with few
+    # speed changes: indep101, eta 0.61 for 0.70, temperature error 0.23 degC; held, 0.11);
+    # with the recovery factor not modelled the nominal 0.70 is no knowledge, and eta is
+    # fitted so that the lag constants do not take up a recovery error.
+    recovery, source = _recovery(config)
+    fit_eta = options.housing_fit_eta or source != "configured"
     try:
         fit = fit_housing_lag(time_s, therm_c, tas_ms, cp, segments, tc.lambda_s,
-                              options.method, options.housing_fit_eta, recovery,
+                              options.method, fit_eta, recovery,
                               options.cutoff_hz, options.order, options.max_gap_s, fixed,
                               alt_m=alt_m)
     except ValueError as exc:
