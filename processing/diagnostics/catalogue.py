@@ -34,10 +34,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from processing.airdata import RECOVERY_AIMMS
 from processing.config import AircraftConfig, ConfigError
 from processing.diagnostics.loop import Candidate
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
+from processing.temperature.product import recovery_in_use
 
 NAV = "nav"
 WIND = "wind"
@@ -96,8 +96,7 @@ def _recovery(cfg, values):
     that is the nominal 0.70, not the value declared beside it (a declared 0.7125 left out
     of the model would otherwise put a 0.0125 step into every nudge of 0.01)."""
     out = _copy(cfg)
-    used = cfg.temperature.recovery if cfg.models("recovery_factor") else RECOVERY_AIMMS
-    out.temperature.recovery = used + values["delta"]
+    out.temperature.recovery = recovery_in_use(cfg)[0] + values["delta"]
     out.model["recovery_factor"] = True
     return out
 

@@ -159,7 +159,9 @@ def _air_state(q_pa, p_pa, t_k, rh_pct, recovery):
     return sol, cp
 
 
-def _recovery(config: AircraftConfig) -> tuple[float, str]:
+def recovery_in_use(config: AircraftConfig) -> tuple[float, str]:
+    """The recovery factor the stage removes the dynamic heating with, and its source:
+    the configured one where ``recovery_factor`` is modelled, else the nominal 0.70."""
     if config.models("recovery_factor"):
         return float(config.temperature.recovery), "configured"
     return RECOVERY_AIMMS, "nominal"
@@ -181,7 +183,7 @@ def _lag_parameters(config, time_s, therm_c, tas_ms, cp, alt_m, options):
     # speed changes: indep101, eta 0.61 for 0.70, temperature error 0.23 degC; held, 0.11);
     # with the recovery factor not modelled the nominal 0.70 is no knowledge, and eta is
     # fitted so that the lag constants do not take up a recovery error.
-    recovery, source = _recovery(config)
+    recovery, source = recovery_in_use(config)
     fit_eta = options.housing_fit_eta or source != "configured"
     try:
         fit = fit_housing_lag(time_s, therm_c, tas_ms, cp, segments, tc.lambda_s,
@@ -250,7 +252,7 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
     flags[missing] |= QC_MISSING
     therm_c[(flags & (QC_ADP_INVALID | QC_MISSING)) != 0] = np.nan
 
-    recovery, recovery_source = _recovery(config)
+    recovery, recovery_source = recovery_in_use(config)
     if recovery_source == "nominal":
         flags |= QC_NOMINAL_RECOVERY
     sol_u, cp = _air_state(q, p, therm_c + KELVIN, rh, recovery)
