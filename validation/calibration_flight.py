@@ -14,7 +14,8 @@ from pathlib import Path
 
 import tomli_w
 
-from processing.airdata import RECOVERY_AIMMS
+from processing.config import load_aircraft
+from processing.temperature.product import recovery_in_use
 
 #: effect -> (aircraft.toml table, key, the estimate's parameter) of a value the loop adds
 ADDED_TO = {
@@ -39,8 +40,8 @@ def loop_calibration(work: Path, aircraft: Path, effects: list[str]) -> tuple[di
     for name in effects:
         table, key, par = ADDED_TO[name]
         # the loop ran with the effect off: its estimate is from the value then in use,
-        # for the recovery factor the nominal one rather than the value declared beside it
-        value = RECOVERY_AIMMS if name == "recovery_factor" else \
+        # for the recovery factor the stage's rule, not the value declared beside it
+        value = recovery_in_use(load_aircraft(left))[0] if name == "recovery_factor" else \
             float(data.get(table, {}).get(key, 0.0))
         data.setdefault(table, {})[key] = value + float(found.get(name, {}).get(par, 0.0))
         data["model"][name] = True

@@ -416,10 +416,9 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
         biased = [c for c, v in t["components"].items()
                   if v["mean"] and v["mean"]["p_value"] < p_floor
                   and abs(v["mean"]["mean"]) >= min_bias]
-        expected = set(st.meta.get("expected_motion", []))
         air = st.meta.get("air_response", {})
-        motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r
-                  and m["column"] not in expected]
+        # the stream's expected motions are already partialled out by stream_tests
+        motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r]
         by_air = [m for m in motion
                   if np.sign(m["r"]) == air.get((m["component"], m["column"]), 0)]
         motion = [m for m in motion if m not in by_air]
