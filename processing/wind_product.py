@@ -105,16 +105,25 @@ def probe_position_m(config) -> np.ndarray:
     return r
 
 
-def flex_velocity_body(state, t: np.ndarray) -> np.ndarray | None:
-    """Tip velocity from the flexure product along the starboard wing's upward normal."""
+def flex_velocity_body(state, t: np.ndarray, w_nb_body: np.ndarray) -> np.ndarray | None:
+    """The probe's velocity from the wing's bending, relative to its rigid position (body
+    axes, m/s): ``d' n + w_nb x (d n)`` (Eq. 45), ``n`` the starboard wing's upward normal.
+
+    The second term is the bent position turning with the aircraft: in a coordinated turn
+    the pitch rate ``q = omega sin(roll)`` carries the quasi-static bending of a few tenths
+    of a metre fore-aft at some cm/s, with the same sign in both turn directions.
+    """
     flex = state.products.get("flex")
     if flex is None or not state.config.models("wing_flex"):
         return None
     gain = _known(state.config, "wing_flex", "gain", 1.0)
-    ddot = gain * np.interp(t, flex["gps_time_s"].to_numpy(), flex["ddot_ms"].to_numpy())
+    tf = flex["gps_time_s"].to_numpy()
     # No estimate on the ground (the filter runs in the air): rigid wing there, QC bit 6.
-    ddot = np.where(np.isfinite(ddot), ddot, np.nan)
-    return ddot[:, None] * wing_normal_body(state.config.wing.dihedral_deg)[None, :]
+    ddot = gain * np.interp(t, tf, flex["ddot_ms"].to_numpy())
+    d = gain * np.interp(t, tf, flex["d_m"].to_numpy()) if "d_m" in flex else np.zeros(t.size)
+    n = wing_normal_body(state.config.wing.dihedral_deg)
+    return ddot[:, None] * n[None, :] + np.cross(np.asarray(w_nb_body, float),
+                                                  d[:, None] * n[None, :])
 
 
 def wing_normal_body(dihedral_deg: float) -> np.ndarray:
@@ -141,7 +150,7 @@ def compute_wind(state) -> pd.DataFrame:
     v_rel = airdata.air_velocity_body(tas, np.radians(alpha), np.radians(beta))
     v_imu = np.column_stack([n["vn_ms"], n["ve_ms"], n["vd_ms"]])
     w_nb = np.column_stack([n["p_rads"], n["q_rads"], n["r_rads"]])
-    flex = flex_velocity_body(state, t)
+    flex = flex_velocity_body(state, t, w_nb)
     no_flex = np.ones(t.size, bool) if flex is None else ~np.isfinite(flex[:, 2])
     if flex is not None:
         flex = np.nan_to_num(flex)

@@ -16,6 +16,7 @@ from validation.closed_loop import CLEAN_LEFT_OUT, CLEAN_OFF, run_case
 #: (effect, value, tolerance of the estimate against the truth, in the row's units)
 CASES = [
     ("gps_lag", 70.0, 5.0),  # ms (the lag's mean over the flight is the truth)
+    ("antenna_lever_arm", 0.4, 0.1),  # m, fore-aft, both antennas
     ("probe_alpha_offset", 0.5, 0.1),  # deg
     ("probe_beta_offset", 0.4, 0.1),  # deg
     ("adp_time_offset", 40.0, 5.0),  # ms

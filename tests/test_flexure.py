@@ -112,7 +112,8 @@ def test_vertical_wind_error_falls_with_the_flex_product(flight, result):
     horizontal errors unchanged."""
     errs = {}
     tr = flight["truth"]
-    true_flex = pd.DataFrame({"gps_time_s": tr["gps_time_s"], "ddot_ms": tr["flex_ddot_ms"]})
+    true_flex = pd.DataFrame({"gps_time_s": tr["gps_time_s"], "d_m": tr["flex_d_m"],
+                              "ddot_ms": tr["flex_ddot_ms"]})
     for case, flex in (("with", result.products["flex"]), ("without", None),
                        ("truth", true_flex)):
         state = make_state(flight)

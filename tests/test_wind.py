@@ -50,6 +50,52 @@ def test_flex_velocity_enters_the_probe_velocity():
     np.testing.assert_allclose(rigid, -mat_vec(c_nb, flex), atol=1e-12)
 
 
+def test_the_bent_probe_turns_with_the_aircraft():
+    """Eq. 45: a probe the wing holds bent by d moves at ``d' n + w x (d n)`` against its
+    rigid position. In a 45-degree turn at 55 m/s (pitch rate 0.13 rad/s) a quasi-static
+    0.25 m of bending moves it aft at 3 cm/s; the wind is zero (1e-12) only with that term."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from processing.config import reference_aircraft
+    from processing.wind_product import flex_velocity_body, wing_normal_body
+
+    c_nb, w_nb, v_imu = steady_turn(bank_deg=45.0, tas=55.0, n=8)
+    cfg = reference_aircraft()
+    n_up = wing_normal_body(cfg.wing.dihedral_deg)
+    t = np.arange(8, dtype=float)
+    flex = pd.DataFrame({"gps_time_s": t, "d_m": 0.25, "ddot_ms": 0.0})
+    state = SimpleNamespace(products={"flex": flex}, config=cfg)
+    bent = flex_velocity_body(state, t, w_nb)
+    np.testing.assert_allclose(bent, np.cross(w_nb, 0.25 * n_up), atol=1e-15)
+    assert 0.025 < -bent[0, 0] < 0.035  # aft, the same in either turn direction
+    v_rel = mat_t_vec(c_nb, v_imu) + np.cross(w_nb, R_PROBE + 0.25 * n_up)
+    assert np.max(np.abs(wd.wind_ned(v_imu, c_nb, w_nb, R_PROBE, v_rel, bent))) < 1e-12
+    only_rate = np.zeros_like(bent)
+    err = wd.wind_ned(v_imu, c_nb, w_nb, R_PROBE, v_rel, only_rate)
+    assert np.linalg.norm(err, axis=1).min() > 0.025
+
+
+def test_the_bent_antennas_turn_with_the_aircraft():
+    """The GPS boards see the same Eq. 45 term at each antenna, scaled from the probe's
+    bending by the cantilever's span shape: with d' = 0 the removed velocity is exactly
+    ``w x (d_ant n)``, aft in a turn."""
+    from processing.config import reference_aircraft
+    from processing.navigation.antenna_flex import _bending_body, span_shape, wing_normal
+
+    cfg = reference_aircraft()
+    _, w_nb, _ = steady_turn(bank_deg=45.0, tas=55.0, n=4)
+    for pos in (cfg.gps1_m, cfg.gps2_m):
+        scale = span_shape(pos[1], cfg.wing.semi_span_m) / span_shape(
+            cfg.probe_m[1], cfg.wing.semi_span_m)
+        got = _bending_body(np.zeros(4), pos, cfg, np.full(4, 0.25), w_nb)
+        want = np.cross(w_nb, 0.25 * scale * wing_normal(pos[1], cfg.wing.dihedral_deg))
+        np.testing.assert_allclose(got, want, atol=1e-15)
+        assert (got[:, 0] < -0.02).all()
+        assert np.all(_bending_body(np.zeros(4), pos, cfg) == 0.0)
+
+
 def test_wind_recovered_from_synthetic_flight():
     n = 400
     roll, pitch = np.radians(RNG.uniform(-40, 40, n)), np.radians(RNG.uniform(-10, 10, n))

@@ -2,9 +2,10 @@
 second pass.
 
 The antennas sit on the wing tips (spec: y = -9.0 and +9.0 m), so each board's velocity is
-the tip's: the IMU's velocity plus the lever-arm term plus the bending velocity ``d' n``. On
-a real wing the bending velocity is tenths of a metre per second at the 4 Hz mode and the
-quasi-static bending follows the load factor; a receiver samples it at its 5 Hz epochs, so it
+the tip's: the IMU's velocity plus the lever-arm term plus the bending velocity ``d' n`` and
+the bent position's turning with the aircraft, ``w x (d n)`` (Eq. 45). On a real wing the
+bending velocity is tenths of a metre per second at the 4 Hz mode and the quasi-static
+bending follows the load factor; a receiver samples it at its 5 Hz epochs, so it
 aliases into the vertical velocity filter 1 matches and, unremoved, reads as IMU error (a
 pitch error of tenths of a degree, a vertical wind bias of tenths of a m/s).
 
@@ -14,6 +15,13 @@ probe's span station to each antenna's by the static shape of a cantilever under
 (``phi(xi) = xi^2 (3 - xi) / 2``, ``xi`` = span station / semi-span; both wings bend
 alike under symmetric lift), is subtracted from each board's velocity at the epoch less
 pass 1's GPS lag (the time on the IMU's axis at which the board's velocity holds).
+
+The turning term matters in turns: the load factor holds the wing bent (0.26 m in a
+45-degree orbit) while the pitch rate ``q = omega sin(roll)`` is 0.1 rad/s, so each tip moves
+aft at some cm/s, the same in both turn directions. Left out, filter 1 took it as an
+accelerometer x bias (2.25 mg for a true 3.12, calibration flight, mismatch seed 102; 3.27
+with it) and the antenna candidate asked for +0.08 m of fore-aft error on a flight whose
+antennas were declared right (0.008 +- 0.016 m with it).
 
 Frames: the bending velocity is ``d' n`` in body axes with ``n`` the upward wing normal
 (starboard ``(0, -sin G, -cos G)``, port ``(0, sin G, -cos G)`` for dihedral ``G``), turned to
@@ -55,11 +63,17 @@ def _attitude_at(table, t: np.ndarray) -> np.ndarray:
     return frames.euler_to_dcm(euler[:, 0], euler[:, 1], euler[:, 2])
 
 
-def _bending_body(d_probe: np.ndarray, pos, cfg) -> np.ndarray:
-    """The bending velocity at an antenna (body axes, m/s) from the probe's ``d'``."""
+def _bending_body(d_probe: np.ndarray, pos, cfg, bend_probe_m=None, w_body=None) -> np.ndarray:
+    """The bending velocity at an antenna (body axes, m/s) from the probe's ``d'``; with the
+    probe's bending ``d`` and the body rates, also the bent position's turning with the
+    aircraft, ``w x (d_ant n)`` (Eq. 45: some cm/s fore-aft in a steep turn)."""
     scale = span_shape(pos[1], cfg.wing.semi_span_m) / span_shape(cfg.probe_m[1],
                                                                    cfg.wing.semi_span_m)
-    return (scale * d_probe)[:, None] * wing_normal(pos[1], cfg.wing.dihedral_deg)[None, :]
+    n = wing_normal(pos[1], cfg.wing.dihedral_deg)
+    out = (scale * d_probe)[:, None] * n[None, :]
+    if bend_probe_m is not None and w_body is not None:
+        out = out + np.cross(w_body, (scale * bend_probe_m)[:, None] * n[None, :])
+    return out
 
 
 #: delays searched for the boards' view of the bending (s)
@@ -233,14 +247,20 @@ def remove_antenna_flex(state, inputs: FilterInputs, pass1):
     gain = timing["gain"] if timing["used"] else 1.0
     t_imu = inputs.gps.t_s - delay
     d_probe = gain * np.interp(t_imu, tf, ddf, left=0.0, right=0.0)
+    bend = gain * np.interp(t_imu, tf, res.table["d_m"].to_numpy()[ok], left=0.0, right=0.0)
     # No bending on the ground (the flexure filter runs in the air only).
-    d_probe[(t_imu < tf[0]) | (t_imu > tf[-1])] = 0.0
+    ground = (t_imu < tf[0]) | (t_imu > tf[-1])
+    d_probe[ground] = 0.0
+    bend[ground] = 0.0
     c_nb = _attitude_at(table, t_imu)
+    tn = table["gps_time_s"].to_numpy()
+    w_body = np.column_stack([np.interp(t_imu, tn, table[c].to_numpy())
+                              for c in ("p_rads", "q_rads", "r_rads")])
     gps = copy.copy(inputs.gps)
     gps.vel_ned = inputs.gps.vel_ned.copy()
     removed = []
     for b, pos in enumerate((cfg.gps1_m, cfg.gps2_m)):
-        v_ned = frames.mat_vec(c_nb, _bending_body(d_probe, pos, cfg))
+        v_ned = frames.mat_vec(c_nb, _bending_body(d_probe, pos, cfg, bend, w_body))
         gps.vel_ned[b] -= v_ned
         removed.append(float(np.sqrt(np.nanmean(v_ned[:, 2] ** 2))))
     out = copy.copy(inputs)
