@@ -38,3 +38,53 @@ def test_independent_flight_meets_the_targets(tmp_path, name, sign):
     failed = {k: (round(r[k], 4), v) for k, v in TARGETS.items()
               if r[k] is not None and not r[k] <= v}
     assert not failed, failed
+
+
+def test_housing_constants_from_the_flight_when_not_declared(tmp_path):
+    """indep101 with lambda_e and alpha_housing removed from its aircraft.toml: the stage
+    fits them on its one calibration leg and on the climb and descent through the same
+    heights (their hysteresis). Measured: lambda_e 0.0170 (true 0.0155), alpha 0.347
+    (0.369), static temperature error 0.057 degC RMS in the air (0.035 with the true
+    constants); from the leg alone, whose air wanders by 0.16 degC, lambda_e 0.0207 and
+    0.113 degC. Tolerances: lambda_e within 15 % and alpha within 0.05 (the leg's air
+    limits them), the temperature within 0.07 degC and better than the leg alone."""
+    import tomllib
+
+    import numpy as np
+    import tomli_w
+
+    from processing.config import load_aircraft
+    from processing.ingest.flights import ingest
+    from processing.pipeline import FlightState, run_flight
+    from processing.temperature.product import TemperatureOptions, temperature_stage
+
+    folder = data_file("independent", "indep101")
+    declared = tomllib.loads((folder / "aircraft.toml").read_text())
+    for key in ("lambda_e", "alpha_housing"):
+        declared["temperature"].pop(key, None)
+    (tmp_path / "aircraft.toml").write_text(tomli_w.dumps(declared))
+    cfg = load_aircraft(tmp_path / "aircraft.toml")
+    flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                    min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+    state = FlightState(flight, cfg)
+    run_flight(state)
+    truth = pd.read_parquet(folder / "truth.parquet")
+
+    def error_c() -> float:
+        tp = state.products["temperature"]
+        t = tp["gps_time_s"].to_numpy()
+        err = tp["static_temperature_c"].to_numpy() - np.interp(t, truth["gps_time_s"],
+                                                                truth["sat_degC"])
+        air = np.interp(t, truth["gps_time_s"], truth["airborne"].astype(float)) > 0.5
+        return float(np.sqrt(np.nanmean(err[air] ** 2)))
+
+    rep = state.report["temperature"]
+    assert rep["parameter_source"]["lambda_e"] == "estimated"
+    assert len(rep["estimate"]["profiles"]) == 2
+    assert rep["lambda_e"] == pytest.approx(0.0155, rel=0.15)
+    assert rep["alpha"] == pytest.approx(0.369, abs=0.05)
+    with_profiles = error_c()
+    assert with_profiles < 0.07
+    temperature_stage(state, TemperatureOptions(housing_fit_profiles=False))
+    assert state.report["temperature"]["estimate"]["profiles"] == []
+    assert error_c() > with_profiles

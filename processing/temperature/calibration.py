@@ -31,6 +31,15 @@ with the residual variance s^2 inflated by the residuals' integrated autocorrela
 The deconvolution runs over the whole record (every block from its start), and only the
 segment samples enter S: the enclosure state at a segment's start is then the model's own,
 not an assumption.
+
+Climbs and descents through the same heights (``find_profile_segments``) join S when given:
+their ideal signal is one temperature profile in height that they share (cubic B-spline,
+knots every ``PROFILE_KNOT_M``) plus the heating, so the lag, which makes an ascent read warm
+and a descent cold, cannot hide in it. A level leg fixes the lag from a few speed changes
+against the air's own wander along it; the hysteresis fixes the effective delay from the
+whole profile. On indep101 (one leg, air wandering by 0.16 degC along it): lambda_e 0.0207
++- 0.0088 1/s and alpha 0.29 from the leg alone, 0.0170 +- 0.0054 and 0.347 with its climb
+and descent (true 0.0155, 0.369); static temperature error 0.113 -> 0.057 degC.
 """
 
 from __future__ import annotations
@@ -153,6 +162,77 @@ def find_calibration_segments(time_s, alt_m, tas_ms, alt_tolerance_m: float = 25
     return out
 
 
+@dataclass
+class ProfileSegment:
+    """A sustained climb (direction +1) or descent (-1) (times in s, heights in m)."""
+
+    start_s: float
+    end_s: float
+    direction: int
+    alt_min_m: float
+    alt_max_m: float
+
+
+def find_profile_segments(time_s, alt_m, min_rate_ms: float = 2.0,
+                          min_height_change_m: float = 300.0, rate_window_s: float = 10.0
+                          ) -> list[ProfileSegment]:
+    """Climbs and descents at a vertical rate of at least ``min_rate_ms`` through at least
+    ``min_height_change_m``, kept only where an ascent and a descent cover the same heights.
+
+    Through the same air an ascent reads warm and a descent cold by the lag's delay times
+    the rate of temperature change (about 24 s x 0.04 K/s = 1 K for the paper's constants at
+    7 m/s): the hysteresis fixes the effective delay ``alpha / lambda_e`` without any
+    reference temperature, where a level leg in wandering air fixes it poorly.
+    """
+    t = np.asarray(time_s, dtype=float)
+    h = np.asarray(alt_m, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(h)
+    if ok.sum() < 3:
+        return []
+    t, h = t[ok], h[ok]
+    rate = vertical_rate_ms(t, h, rate_window_s)
+    out = []
+    for direction in (1, -1):
+        for i0, i1 in _runs(direction * rate >= min_rate_ms):
+            if i1 - i0 < 2 or np.ptp(h[i0:i1]) < min_height_change_m:
+                continue
+            out.append(ProfileSegment(float(t[i0]), float(t[i1 - 1]), direction,
+                                      float(h[i0:i1].min()), float(h[i0:i1].max())))
+    if {p.direction for p in out} != {1, -1}:
+        return []
+    return sorted(out, key=lambda p: p.start_s)
+
+
+def profile_band(profiles: list[ProfileSegment]) -> tuple[float, float] | None:
+    """The heights (m) that both an ascent and a descent of ``profiles`` cover."""
+    up = [p for p in profiles if p.direction > 0]
+    down = [p for p in profiles if p.direction < 0]
+    if not up or not down:
+        return None
+    lo = max(min(p.alt_min_m for p in up), min(p.alt_min_m for p in down))
+    hi = min(max(p.alt_max_m for p in up), max(p.alt_max_m for p in down))
+    return (lo, hi) if hi - lo >= PROFILE_KNOT_M * 2 else None
+
+
+#: knot spacing (m) of the air's shared temperature profile along the climbs and descents
+PROFILE_KNOT_M = 100.0
+
+
+def _profile_columns(alt_m: np.ndarray, on_profile: np.ndarray, band) -> list:
+    """Cubic B-spline columns in height for the profile samples: one temperature profile
+    that the ascents and descents share, so their lag cannot be taken up by it."""
+    from scipy.interpolate import BSpline
+
+    lo, hi = band
+    inner = np.linspace(lo, hi, max(int(round((hi - lo) / PROFILE_KNOT_M)), 1) + 1)[1:-1]
+    knots = np.concatenate([[lo] * 4, inner, [hi] * 4])
+    x = np.clip(alt_m[on_profile], lo, hi)
+    basis = BSpline.design_matrix(x, knots, 3).toarray()
+    cols = np.zeros((alt_m.size, basis.shape[1]))
+    cols[on_profile] = basis
+    return list(cols.T)
+
+
 def ideal_temperature(tas_ms, cp_j_kg_k, t0, eta: float) -> np.ndarray:
     """Eq. 78: T_0 + eta V^2 / (2 c_p) (T_0's unit; V in m/s, c_p in J/(kg K))."""
     return t0 + eta * np.asarray(tas_ms, dtype=float) ** 2 / (2.0 * np.asarray(cp_j_kg_k))
@@ -182,7 +262,7 @@ class _Problem:
     """S(lambda_e, alpha) on a record: T_v once (it depends on lambda_s only), the rest per call."""
 
     def __init__(self, time_s, measured, tas_ms, cp, segments, lambda_s, fit_eta, eta,
-                 cutoff_hz, order, max_gap_s, fixed, alt_m=None):
+                 cutoff_hz, order, max_gap_s, fixed, alt_m=None, profiles=None):
         t = np.asarray(time_s, dtype=float)
         self.blocks = split_blocks(t, measured, max_gap_s)
         self.t_v = [ventilation_temperature(x, self.blocks.dt_s, lambda_s, cutoff_hz, order)
@@ -192,14 +272,25 @@ class _Problem:
         seg_id = np.full(t.size, -1)
         for k, s in enumerate(segments):
             seg_id[(t >= s.start_s) & (t <= s.end_s)] = k
+        band = profile_band(profiles or []) if alt_m is not None else None
+        if band is not None:
+            h_all = np.asarray(alt_m, dtype=float)
+            for j, p in enumerate(profiles):
+                inside = ((t >= p.start_s) & (t <= p.end_s) & (h_all >= band[0])
+                          & (h_all <= band[1]) & (seg_id < 0))
+                seg_id[inside] = len(segments) + j
+        self.band = band
         use = (seg_id >= 0) & (self.blocks.block >= 0) & np.isfinite(heating)
         self.use = np.flatnonzero(use)
         self.seg_id = seg_id[self.use]
         self.heating = heating[self.use]
         self.time_s = t[self.use]
         self.measured = np.asarray(measured, dtype=float)[self.use]
-        cols = _segment_columns(self.seg_id, len(segments),
-                                None if alt_m is None else np.asarray(alt_m, float)[self.use])
+        alt_used = None if alt_m is None else np.asarray(alt_m, float)[self.use]
+        cols = _segment_columns(self.seg_id, len(segments), alt_used)
+        self.on_profile = self.seg_id >= len(segments)
+        if band is not None and self.on_profile.any():
+            cols += _profile_columns(alt_used, self.on_profile, band)
         self.n_t0 = len(segments)
         self.fit_eta = fit_eta
         self.eta = eta
@@ -268,6 +359,8 @@ class CalibrationFit:
     converged: bool
     fixed: dict = field(default_factory=dict)
     segments: list[dict] = field(default_factory=list)
+    #: the climbs and descents that entered the cost (empty: level segments only)
+    profiles: list[dict] = field(default_factory=list)
     residuals: pd.DataFrame | None = None
 
     def summary(self) -> dict:
@@ -367,7 +460,8 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
                     fit_eta: bool = True, eta: float = 0.70,
                     cutoff_hz: float | None = DEFAULT_CUTOFF_HZ, order: int = DEFAULT_ORDER,
                     max_gap_s: float = 1.0, fixed: dict | None = None,
-                    f_scale_c: float = 0.05, alt_m=None) -> CalibrationFit:
+                    f_scale_c: float = 0.05, alt_m=None,
+                    profiles: list[ProfileSegment] | None = None) -> CalibrationFit:
     """lambda_e and alpha (Eqs. 70-76) from a thermistor record and its calibration segments.
 
     ``measured``: thermistor temperature (degC or K; T_0 comes out in the same unit);
@@ -375,14 +469,17 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
     holds parameters not to fit (``{'lambda_e': 0.0155}``). ``f_scale_c`` is the residual
     size (degC) above which the robust loss turns linear. With ``alt_m`` (m) the ideal signal
     gets a lapse term per segment (see :func:`_segment_columns`); without it Eq. 78 as
-    printed. Raises ValueError without segments.
+    printed. ``profiles`` (:func:`find_profile_segments`, with ``alt_m``): the climbs and
+    descents join the cost where both cover the heights, their ideal signal a temperature
+    profile in height they share (B-spline, ``PROFILE_KNOT_M``) plus the heating. Raises
+    ValueError without segments.
     """
     if not segments:
         raise ValueError("no calibration segment: need level flight with speed changes")
     if method not in ("robust", "newton"):
         raise ValueError(f"method must be 'robust' or 'newton', not {method!r}")
     prob = _Problem(time_s, measured, tas_ms, cp_j_kg_k, segments, lambda_s, fit_eta, eta,
-                    cutoff_hz, order, max_gap_s, fixed, alt_m)
+                    cutoff_hz, order, max_gap_s, fixed, alt_m, profiles)
     if prob.use.size < 10:
         raise ValueError("calibration segments hold too few valid samples")
     if not prob.free:
@@ -419,6 +516,7 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
         n_samples=int(prob.use.size), n_effective=n_eff, method=method,
         iterations=iterations, converged=converged, fixed=dict(fixed or {}),
         segments=[{**asdict(s), "duration_s": s.duration_s} for s in segments],
+        profiles=[asdict(p) for p in (profiles or [])] if prob.on_profile.any() else [],
         residuals=table,
     )
 
@@ -459,7 +557,9 @@ __all__ = [
     "CalibrationFit",
     "CalibrationSegment",
     "calibration_residuals",
+    "ProfileSegment",
     "find_calibration_segments",
+    "find_profile_segments",
     "fit_housing_lag",
     "ideal_temperature",
     "integrated_autocorrelation",

@@ -64,6 +64,7 @@ from processing.temperature.calibration import (
     CalibrationFit,
     calibration_residuals,
     find_calibration_segments,
+    find_profile_segments,
     fit_housing_lag,
 )
 from processing.temperature.lag import (
@@ -129,6 +130,9 @@ class TemperatureOptions:
     #: the housing fit fits eta beside lambda_e and alpha (the paper's choice) also where
     #: the configuration declares the recovery factor, instead of holding it there
     housing_fit_eta: bool = False
+    #: the housing fit also uses the climbs and descents through the same heights (their
+    #: hysteresis: ``calibration.find_profile_segments``); False: the level segments only
+    housing_fit_profiles: bool = True
     alt_tolerance_m: float = 25.0
     min_speed_change_ms: float = 15.0
     segment_settle_s: float = 200.0
@@ -185,11 +189,13 @@ def _lag_parameters(config, time_s, therm_c, tas_ms, cp, alt_m, options):
     # fitted so that the lag constants do not take up a recovery error.
     recovery, source = recovery_in_use(config)
     fit_eta = options.housing_fit_eta or source != "configured"
+    profiles = (find_profile_segments(time_s, alt_m)
+                if options.housing_fit_profiles and alt_m is not None and segments else None)
     try:
         fit = fit_housing_lag(time_s, therm_c, tas_ms, cp, segments, tc.lambda_s,
                               options.method, fit_eta, recovery,
                               options.cutoff_hz, options.order, options.max_gap_s, fixed,
-                              alt_m=alt_m)
+                              alt_m=alt_m, profiles=profiles)
     except ValueError as exc:
         values = {"lambda_e": PAPER_LAMBDA_E, "alpha": PAPER_ALPHA, **fixed}
         sources.update({k: "default" for k in known if k not in fixed})
