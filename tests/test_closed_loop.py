@@ -107,6 +107,14 @@ def test_undeclared_accelerometer_biases_are_found_as_filter_states(tmp_path):
     assert np.sqrt(np.mean(err**2)) < 0.3 * np.sqrt(np.mean(true_mg**2))
     b, a = first["before"]["true_error"], first["after"]["true_error"]
     assert a["wind_vertical_rms_ms"] < 0.7 * b["wind_vertical_rms_ms"]
+    # Reported with the filter's own (smoothed) standard deviation, in the report's first
+    # lines too; each error within 4 of them (measured: 1.9, 0.13, -0.02 mg against 0.97,
+    # 0.25, 0.02: x, confounded with pitch in level flight, is the least observed).
+    std = np.asarray(first["in_model_uncertainty"], float)
+    assert std.shape == (3,) and np.all(std > 0.0)
+    assert np.all(np.abs(err) < 4.0 * std), (err, std)
+    page = (tmp_path / "report").rglob("report.html")
+    assert any("the filter estimates" in p.read_text() for p in page)
 
 
 def test_undeclared_wing_flexure_is_found_in_the_probe_accelerometers(tmp_path):

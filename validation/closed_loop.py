@@ -106,6 +106,14 @@ def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
     return None
 
 
+def state_std_rms(iteration: dict | None) -> float | None:
+    """RMS over components of the filter's own std of the sensor error it now carries."""
+    std = (iteration or {}).get("in_model_uncertainty")
+    if not isinstance(std, list) or not std:
+        return None
+    return float(np.sqrt(np.mean(np.square(np.asarray(std, float)))))
+
+
 def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
     """RMS over components of the model's own estimate minus the truth, and the truth RMS."""
     if iteration is None or iteration.get("effect") != effect:
@@ -162,6 +170,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
             "first_ok": bool(first and first["effect"] == effect),
             "estimate": est, "truth": truth if key else None,
             "state_error_rms": state_err, "state_truth_rms": state_truth,
+            "state_std_rms": state_std_rms(first),
             "disagreement": [it.get("disagreement") for it in its if it.get("disagreement")],
             "before": before, "after": after, "seconds": dt}
 
@@ -508,7 +517,9 @@ def parameter_error(row: dict) -> str:
     if row["estimate"] is not None and row["truth"] is not None:
         return f"{row['estimate'] - row['truth']:+.3f}"
     if row.get("state_error_rms") is not None:
-        return f"rms {row['state_error_rms']:.3g} (of {row['state_truth_rms']:.3g})"
+        std = (f", filter std rms {row['state_std_rms']:.3g}"
+               if row.get("state_std_rms") is not None else "")
+        return f"rms {row['state_error_rms']:.3g} (of {row['state_truth_rms']:.3g}{std})"
     return "-"
 
 

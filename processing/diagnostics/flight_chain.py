@@ -247,18 +247,20 @@ def default_stage_functions() -> dict:
 
 
 def estimates(state: FlightState) -> dict:
-    """What the model itself estimated for effects it carries as states or fits."""
+    """What the model itself estimated for effects it carries as states or fits (the
+    sensor errors' standard deviations under ``<effect>_std``, in the same units)."""
     nav = state.report.get("navigation", {})
     temp = state.report.get("temperature", {})
     out = {}
     if "smoothed_gps_lag_ms" in nav or "gps_lag_ms" in nav:
         out["gps_lag"] = nav.get("smoothed_gps_lag_ms", nav.get("gps_lag_ms"))
-    for k in ("accel_bias_mg", "gyro_bias_deg_h"):
-        if k in nav:
-            out[k.split("_")[0] + "_bias"] = nav.get("smoothed_" + k, nav[k])
-    for k in ("accel_cross_axis", "gyro_cross_axis"):
-        if k + "_mrad" in nav:
-            out[k] = nav.get(f"smoothed_{k}_mrad", nav[k + "_mrad"])
+    for k, unit in (("accel_bias", "mg"), ("gyro_bias", "deg_h"), ("accel_cross_axis", "mrad"),
+                    ("gyro_cross_axis", "mrad")):
+        if f"{k}_{unit}" in nav:
+            out[k] = nav.get(f"smoothed_{k}_{unit}", nav[f"{k}_{unit}"])
+            std = nav.get(f"smoothed_{k}_std_{unit}", nav.get(f"{k}_std_{unit}"))
+            if std is not None:
+                out[f"{k}_std"] = std
     if temp.get("estimate"):
         out["housing_lag"] = temp["estimate"]
     return out

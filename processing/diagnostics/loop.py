@@ -651,6 +651,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "before": before,
             "after": summarise(run),
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
+            # the filter's own standard deviation of it (sensor errors carried as states)
+            "in_model_uncertainty": run.extra.get("estimates", {}).get(f"{cand.name}_std"),
             "streams": cand.streams,
             "re_estimated": changes,
             # degraded streams that this effect brought back (tested on their fallback)

@@ -144,6 +144,22 @@ def not_ok_stages(final) -> dict:
     return {k: v for k, v in stages.items() if v.get("status") in ("degraded", "failed")}
 
 
+#: units of the sensor errors the filter carries as states (``in_model_estimate``)
+STATE_UNITS = {"accel_bias": "mg (x y z)", "gyro_bias": "deg/h (x y z)",
+               "accel_cross_axis": "mrad (dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3)",
+               "gyro_cross_axis": "mrad (dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3)"}
+
+
+def in_model_text(it: dict) -> str:
+    """The filter's own estimate of a sensor error it now carries, with its std."""
+    est, std = it.get("in_model_estimate"), it.get("in_model_uncertainty")
+    if it["effect"] not in STATE_UNITS or not isinstance(est, list):
+        return ""
+    pairs = ", ".join(f"{v:+.2f}" + (f" &plusmn; {s:.2f}" if std is not None else "")
+                      for v, s in zip(est, std or [None] * len(est), strict=True))
+    return f"; the filter estimates {pairs} {STATE_UNITS[it['effect']]}"
+
+
 def summary_html(doc: dict) -> str:
     """The report's first lines: found, how sure, what it changed, what is left, degraded."""
     its = doc["iterations"]
@@ -155,6 +171,7 @@ def summary_html(doc: dict) -> str:
                + _fmt(it["uncertainty"]) if it["parameters"] else "(switched on)")
             + f" (p = {it['p_value']:.2g} against {it['threshold']:.2g}; explains "
               f"{100 * it['explained_fraction']:.1f} % of the residual power"
+            + in_model_text(it)
             + "".join(f"; confounded with {html.escape(c['effect'])}, correlation "
                       f"{c['correlation']:.2f}" for c in it.get("confounded_with", []))
             + (f"; {html.escape(it['disagreement'])}" if it.get("disagreement") else "")

@@ -1410,12 +1410,19 @@ def epoch_table(t, att, rates, cov, ix, nom) -> pd.DataFrame:
                                    else np.zeros(t.size))
     for i, ax in enumerate("ned"):
         out[f"v{ax}_std_ms"] = np.sqrt(cov[:, iv + i, iv + i])
+    def state_std(block: int, i: int) -> np.ndarray:
+        k = ix[block]
+        return np.sqrt(cov[:, k + i, k + i]) if k >= 0 else np.zeros(t.size)
+
     for i, ax in enumerate("xyz"):
         out[f"gyro_bias_{ax}_rads"] = nom[:, i]
         out[f"accel_bias_{ax}_ms2"] = nom[:, 9 + i]
+        out[f"accel_bias_{ax}_std_ms2"] = state_std(5, i)
     for i, name in enumerate(("dpsi1", "dtheta1", "dpsi2", "dphi2", "dtheta3", "dphi3")):
         out[f"gyro_cross_{name}_rad"] = nom[:, 3 + i]
         out[f"accel_cross_{name}_rad"] = nom[:, 12 + i]
+        out[f"gyro_cross_{name}_std_rad"] = state_std(4, i)
+        out[f"accel_cross_{name}_std_rad"] = state_std(6, i)
     out["gps_lag_s"] = nom[:, 18]
     out["gps_lag_std_s"] = (np.sqrt(cov[:, ix[7], ix[7]]) if ix[7] >= 0
                             else np.zeros(t.size))
@@ -1558,7 +1565,8 @@ def _report(opts, al, e, innov, epochs, n_fix, inputs) -> dict:
 
 
 def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "") -> dict:
-    """Final sensor-model estimates and the GPS-lag statistics after the first minute.
+    """Final sensor-model estimates, their standard deviations (``*_std_*``: the filter's
+    own, zero for a state not in the model) and the GPS-lag statistics after the first minute.
 
     Biases in deg/h and mg, cross-axis angles in mrad (order of CROSS_AXIS_ANGLES), lag in
     ms; the lag mean/std skip the first 60 s, where the estimate is still converging."""
@@ -1578,6 +1586,14 @@ def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "") -> dict:
                                           for a in names],
         f"{prefix}accel_cross_axis_mrad": [float(last[f"accel_cross_{a}_rad"] * 1e3)
                                            for a in names],
+        f"{prefix}gyro_bias_std_deg_h": [float(last.get(f"{a}_std_rads", np.nan) / _DEG_PER_H)
+                                         for a in "pqr"],
+        f"{prefix}accel_bias_std_mg": [float(last.get(f"accel_bias_{a}_std_ms2", np.nan) / _MG)
+                                       for a in "xyz"],
+        f"{prefix}gyro_cross_axis_std_mrad": [
+            float(last.get(f"gyro_cross_{a}_std_rad", np.nan) * 1e3) for a in names],
+        f"{prefix}accel_cross_axis_std_mrad": [
+            float(last.get(f"accel_cross_{a}_std_rad", np.nan) * 1e3) for a in names],
         f"{prefix}gps_lag_ms": {"mean": float(np.mean(lag[late]) * 1e3),
                                 "std": float(np.std(lag[late]) * 1e3),
                                 "final": float(lag[-1] * 1e3)},
