@@ -44,7 +44,7 @@ def test_housing_constants_from_the_flight_when_not_declared(tmp_path):
     """indep101 with lambda_e and alpha_housing removed from its aircraft.toml: the stage
     fits them on its one calibration leg and on the climb and descent through the same
     heights (their hysteresis). Measured: lambda_e 0.0170 (true 0.0155), alpha 0.347
-    (0.369), static temperature error 0.057 degC RMS in the air (0.035 with the true
+    (0.369), static temperature error 0.057 degC RMS in the air (0.046 with the declared
     constants); from the leg alone, whose air wanders by 0.16 degC, lambda_e 0.0207 and
     0.113 degC. Tolerances: lambda_e within 15 % and alpha within 0.05 (the leg's air
     limits them), the temperature within 0.07 degC and better than the leg alone."""

@@ -39,7 +39,8 @@ and a descent cold, cannot hide in it. A level leg fixes the lag from a few spee
 against the air's own wander along it; the hysteresis fixes the effective delay from the
 whole profile. On indep101 (one leg, air wandering by 0.16 degC along it): lambda_e 0.0207
 +- 0.0088 1/s and alpha 0.29 from the leg alone, 0.0170 +- 0.0054 and 0.347 with its climb
-and descent (true 0.0155, 0.369); static temperature error 0.113 -> 0.057 degC.
+and descent (true 0.0155, 0.369); static temperature error in the air 0.113 -> 0.057 degC
+(0.046 with the true constants).
 """
 
 from __future__ import annotations
