@@ -32,6 +32,12 @@ def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, 
     assert row["estimate"] == pytest.approx(row["truth"], abs=tolerance)
     target = "temperature_rms_c" if effect == "recovery_factor" else "wind_horizontal_rms_ms"
     assert row["after"][target] < row["before"][target]
+    if effect == "antenna_lever_arm":
+        # The lag the filter estimates is named with its confounding: 1000 / V ms of lag per
+        # metre (12 ms at the calibration flight's 83 m/s), and the bound it leaves.
+        c = row["state_confounding"]
+        assert c["with_state"] == "gps_lag" and 8.0 < abs(c["lag_ms_per_m"]) < 20.0
+        assert c["dx_std_lag_free_m"] >= c["dx_std_lag_known_m"] > 0.0
 
 
 def test_an_undeclared_housing_lag_is_fitted_within_ten_percent():

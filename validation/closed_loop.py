@@ -172,6 +172,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
             "state_error_rms": state_err, "state_truth_rms": state_truth,
             "state_std_rms": state_std_rms(first),
             "disagreement": [it.get("disagreement") for it in its if it.get("disagreement")],
+            "state_confounding": first.get("state_confounding") if first else None,
             "before": before, "after": after, "seconds": dt}
 
 

@@ -35,6 +35,7 @@ from dataclasses import replace
 import numpy as np
 
 from processing.config import AircraftConfig, ConfigError
+from processing.diagnostics.lag_confounding import lag_lever_confounding
 from processing.diagnostics.loop import Candidate
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
 from processing.temperature.product import recovery_in_use
@@ -72,6 +73,16 @@ def _antenna(cfg, values, on=True):
     if on:
         out.model["antenna_lever_arm"] = True
     return out
+
+
+def _lag_confounding(cfg, run) -> dict | None:
+    """With the GPS lag a filter state: how far this flight separates it from a fore-aft
+    antenna error (``lag_confounding``); None when the lag is not estimated."""
+    if not cfg.models("gps_lag") or cfg.known("gps_lag"):
+        return None
+    state = run.extra.get("state")
+    nav = state.products.get("navigation") if state is not None else None
+    return lag_lever_confounding(run.streams.get("gps_velocity"), nav)
 
 
 def _probe_dx(cfg, values):
@@ -168,6 +179,7 @@ def _reference_catalogue() -> list[Candidate]:
                   "velocity innovation ~ w x r_antenna in turns",
                   lambda cfg, v: _antenna(cfg, v), lambda cfg, est: _antenna(cfg, est),
                   _in_model("antenna_lever_arm"), prepare=lambda cfg: _antenna(cfg, {}),
+                  state_confounding=_lag_confounding,
                   bounds={"dx_m": 1.0},
                   value_added=True),
         Candidate("accel_bias", list(ACCEL_AXES), [1.0, 1.0, 1.0], nav_streams,

@@ -107,6 +107,9 @@ class Candidate:
     value_added: bool = False
     #: where ``bounds`` come from: the reference installation, or a configuration file
     bounds_source: str = "reference installation"
+    #: (config, ChainRun) -> dict or None: how far the signature coincides with a state
+    #: the model already estimates (which takes up part of the effect), for the report
+    state_confounding: Any = None
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
@@ -653,6 +656,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
             # the filter's own standard deviation of it (sensor errors carried as states)
             "in_model_uncertainty": run.extra.get("estimates", {}).get(f"{cand.name}_std"),
+            "state_confounding": (cand.state_confounding(config, run_before)
+                                  if cand.state_confounding is not None else None),
             "streams": cand.streams,
             "re_estimated": changes,
             # degraded streams that this effect brought back (tested on their fallback)

@@ -172,6 +172,8 @@ def summary_html(doc: dict) -> str:
             + f" (p = {it['p_value']:.2g} against {it['threshold']:.2g}; explains "
               f"{100 * it['explained_fraction']:.1f} % of the residual power"
             + in_model_text(it)
+            + (f"; {html.escape(it['state_confounding']['description'])}"
+               if it.get("state_confounding") else "")
             + "".join(f"; confounded with {html.escape(c['effect'])}, correlation "
                       f"{c['correlation']:.2f}" for c in it.get("confounded_with", []))
             + (f"; {html.escape(it['disagreement'])}" if it.get("disagreement") else "")
