@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from validation.closed_loop import CLEAN_LEFT_OUT, CLEAN_OFF, run_case
+from validation.closed_loop import CLEAN_LEFT_OUT, CLEAN_OFF, run_case, within_declared
 
 #: (effect, value, tolerance of the estimate against the truth, in the row's units)
 CASES = [
@@ -23,15 +23,25 @@ CASES = [
     ("probe_lever_arm", 0.5, 0.1),  # m, fore-aft
     ("recovery_factor", 0.78, 0.02),  # delta from the declared 0.70
 ]
+#: Cases whose true errors after the loop do not come within 10 % of those with the effect
+#: declared at its true value (measured on this flight): the recovery factor, estimated
+#: within its 0.02 tolerance, leaves 0.041 degC against 0.014 (0.01 of recovery error is
+#: 0.04 degC of static temperature at 90 m/s).
+SHORT_OF_DECLARED = {"recovery_factor"}
 
 
 @pytest.mark.parametrize(("effect", "value", "tolerance"), CASES)
 def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, tolerance):
+    """Found first, estimated within the tolerance, and the true wind and temperature errors
+    after the loop within 10 % (+ a noise floor of 5 mm/s, 2 mK) of those with the effect
+    declared at its true value (``validation.closed_loop.within_declared``)."""
     row = run_case(effect, value, 100, "calibration")
     assert row["first_ok"], row["found"]
     assert row["estimate"] == pytest.approx(row["truth"], abs=tolerance)
     target = "temperature_rms_c" if effect == "recovery_factor" else "wind_horizontal_rms_ms"
     assert row["after"][target] < row["before"][target]
+    assert within_declared(row) is (effect not in SHORT_OF_DECLARED), (
+        row["after_loop"], row["declared_true"])
     if effect == "antenna_lever_arm":
         # The lag the filter estimates is named with its confounding: 1000 / V ms of lag per
         # metre (12 ms at the calibration flight's 83 m/s), and the bound it leaves.
@@ -41,12 +51,14 @@ def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, 
 
 
 def test_an_undeclared_housing_lag_is_fitted_within_ten_percent():
-    """lambda_e from the calibration legs within 10 % of the truth (1.3 % measured), with
-    the heating efficiency held at the declared recovery factor."""
+    """lambda_e from the calibration legs, climb and descent within 10 % of the truth (0.8 %
+    measured), with the heating efficiency held at the declared recovery factor; the
+    temperature then as with the true constants (0.0150 against 0.0151 degC)."""
     row = run_case("housing_lag", 0.0155, 100, "calibration")
     assert row["first_ok"], row["found"]
     assert row["state_error_rms"] < 0.1 * row["state_truth_rms"]
     assert row["after"]["temperature_rms_c"] < 0.25 * row["before"]["temperature_rms_c"]
+    assert within_declared(row), (row["after_loop"], row["declared_true"])
 
 
 @pytest.mark.parametrize("seed", [498, 515])

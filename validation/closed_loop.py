@@ -19,8 +19,11 @@ the calibration legs of the housing lag and the speed changes of the recovery fa
 
 After the per-seed rows, one line per effect and magnitude: detection rate (named in any
 iteration) with its exact (Clopper-Pearson) 95 % interval, the rate of being named first,
-the estimate's error (mean and RMS over the seeds that estimated it), and the mean true wind
-and temperature errors before -> after; then the false-alarm rate with its interval.
+the estimate's error (mean and RMS over the seeds that estimated it), the mean true wind
+and temperature errors before -> after, and how often those after the loop are within 10 %
+of the errors with the effect declared at its true value (the same flight run once more;
+plus 5 mm/s and 2 mK of noise floor; ``--no-declared-true`` skips that run); then the
+false-alarm rate with its interval.
 
 Simulated flights are model-mismatch variants (``processing.simulation.mismatch``: noise
 processes, turbulence, mesoscale vertical motion and declaration errors drawn per seed; the
@@ -128,6 +131,26 @@ def state_estimate_error(effect: str, iteration: dict | None, truth_dir: Path):
     return float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(truth**2)))
 
 
+#: also run every case with its effect declared at the true value (--no-declared-true: only
+#: where the loop adds nothing), the comparator of the issue's "within 10 %"
+DECLARED_TRUE = True
+#: the loop's true errors after it count as reaching the declared-at-truth ones within this
+WITHIN = 0.10
+#: absolute slack (m/s, m/s, degC) below which an excess is the errors' own noise
+WITHIN_FLOOR = (0.005, 0.005, 0.002)
+
+
+def within_declared(row: dict) -> bool | None:
+    """The true wind h, w and temperature errors after the loop within ``WITHIN`` (plus the
+    noise floor) of those with the effect declared at its true value; None without them."""
+    ref = row.get("declared_true") or {}
+    after = row.get("after_loop") or {}
+    if not all(ref.get(m) is not None and after.get(m) is not None for m in ERRORS[:3]):
+        return None
+    return all(after[m] <= (1.0 + WITHIN) * ref[m] + floor
+               for m, floor in zip(ERRORS[:3], WITHIN_FLOOR, strict=True))
+
+
 #: effect switches forced in every configuration (--model)
 MODEL_OVERRIDE: dict = {}
 #: simulate model-mismatch variants (processing.simulation.mismatch; --nominal: off)
@@ -155,7 +178,8 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
         its = doc["iterations"]
         first = its[0] if its else None
         state_err, state_truth = state_estimate_error(effect, first, tmp / "truth" / fid)
-        by_hand = {} if its else added_by_hand(effect, value, tmp)
+        # what the loop should reach: the effect declared at its true value
+        by_hand = added_by_hand(effect, value, tmp) if DECLARED_TRUE or not its else {}
         dt = time.perf_counter() - t0
     key = CASES[effect][2]
     est = first["parameters"].get(key) if first and key else None
@@ -166,6 +190,7 @@ def run_case(effect: str, value: float, seed: int, scenario: str) -> dict:
     return {"effect": effect, "value": value, "seed": seed, "scenario": scenario,
             # what the loop left: the starting model's errors when it added nothing
             "after_loop": after if its else before,
+            "declared_true": by_hand,
             "found": [it["effect"] for it in its],
             "first_ok": bool(first and first["effect"] == effect),
             "estimate": est, "truth": truth if key else None,
@@ -245,7 +270,9 @@ def print_pairs(seeds: int) -> list[dict]:
 
 
 def added_by_hand(effect: str, value: float, folder: Path) -> dict:
-    """True errors with the effect added at its true value: what there was to find.
+    """True errors with the effect added at its true value: what there was to find, and
+    what the loop's own errors are compared with (a sensor error carried as states is
+    switched on, the filter estimating it; the housing lag gets its true constants).
 
     For a case the loop does not name: if adding the effect by hand does not lower the
     true errors either, the model's lack of it costs nothing on this flight.
@@ -262,7 +289,13 @@ def added_by_hand(effect: str, value: float, folder: Path) -> dict:
     estimate = {key: true_parameter(effect, value, folder / "truth" / flight.flight_id)} \
         if key else {}
     chain = FlightChain(flight, find_truth(folder / "drive", flight.flight_id, None))
-    return chain.run(cand.add(cfg, estimate)).true_error or {}
+    declared = cand.add(cfg, estimate)
+    if effect == "housing_lag":  # its true constants, not the stage's fit of them
+        par = pd.read_parquet(folder / "truth" / flight.flight_id / "parameters.parquet")
+        par = par.set_index("name")["value"]
+        declared.temperature.lambda_e = float(par["lambda_e"])
+        declared.temperature.alpha_housing = float(par["alpha_housing"])
+    return chain.run(declared).true_error or {}
 
 
 CLEAN_OFF = {"probe_alpha_offset": 0.0, "probe_beta_offset": 0.0, "adp_time_offset": 0.0,
@@ -404,8 +437,9 @@ def rate_ci(k: int, n: int, method: str = "exact") -> str:
 def print_summary(rows: list[dict]) -> None:
     """One line per effect and magnitude (see the module docstring)."""
     print("\n| effect | magnitude | scenario | detected (95 % interval) | found first | "
-          "estimate error mean | RMS | wind h before -> after the loop | wind w | temperature |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "estimate error mean | RMS | wind h before -> after the loop | wind w | temperature |"
+          " after within 10 % of declared at truth | declared at truth: h, w, T |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     groups: dict = {}
     for r in rows:
         if "effect" in r:
@@ -429,9 +463,13 @@ def print_summary(rows: list[dict]) -> None:
         te = " | ".join(f"{mean_of('before', m)} -> {mean_of('after_loop', m)}"
                         for m in ERRORS[:3])
         scen = ", ".join(sorted({r.get("scenario", "?") for r in rs}))
+        ok = [within_declared(r) for r in rs]
+        ok = [x for x in ok if x is not None]
+        reach = rate_ci(sum(ok), len(ok)) if ok else "-"
+        ref = ", ".join(mean_of("declared_true", m) for m in ERRORS[:3]) if ok else "-"
         print(f"| {effect} | {value:g} | {scen} | {rate_ci(det, n)} | {rate_ci(first, n)} | "
               f"{mean_err} "
-              f"| {rms_err} | {te} |", flush=True)
+              f"| {rms_err} | {te} | {reach} | {ref} |", flush=True)
 
 
 #: independent-flight cases: name -> (effect left out, how the declared value is made wrong,
@@ -543,6 +581,9 @@ def main() -> None:
     ap.add_argument("--model", action="append", default=[],
                     help="NAME=true|false forced in every configuration")
     ap.add_argument("--json", help="also write the rows here")
+    ap.add_argument("--no-declared-true", action="store_true",
+                    help="skip the run with each effect declared at its true value (the "
+                         "comparator of 'within 10 %%'), except where the loop adds nothing")
     ap.add_argument("--summarise", nargs="+", type=Path, metavar="JSON",
                     help="print the per-effect summary of rows written by --json and stop")
     ap.add_argument("--scenario", help="fly every case in this scenario instead")
@@ -559,6 +600,8 @@ def main() -> None:
     if args.lag_wind:
         lag_wind_change(list(range(300, 300 + args.lag_wind)))
         return
+    global DECLARED_TRUE
+    DECLARED_TRUE = not args.no_declared_true
     print(f"simulated flights: {'nominal processes' if args.nominal else 'mismatch variants'}")
     for m in args.model:
         name, _, value = m.partition("=")
@@ -567,8 +610,9 @@ def main() -> None:
         print(f"every configuration with [model] {MODEL_OVERRIDE}")
     rows = []
     print("| effect | magnitude | scenario | seed | found (in order) | first? | estimate | truth | "
-          "parameter error | wind h rms before -> after | wind w rms | temperature rms | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "parameter error | wind h rms before -> after | wind w rms | temperature rms | "
+          "declared at truth: h, w, T | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for effect in [e for e in args.effects.split(",") if e and e != "none"]:
         scenario, values, _ = CASES[effect]
         scenario = args.scenario or scenario
@@ -585,7 +629,9 @@ def main() -> None:
                       f"{_fmt(r['truth'])} | {parameter_error(r)} | {_fmt(b.get(ERRORS[0]))} -> "
                       f"{_fmt(a.get(ERRORS[0]))} | {_fmt(b.get(ERRORS[1]))} -> "
                       f"{_fmt(a.get(ERRORS[1]))} | {_fmt(b.get(ERRORS[2]))} -> "
-                      f"{_fmt(a.get(ERRORS[2]))} | {r['seconds']:.0f} |", flush=True)
+                      f"{_fmt(a.get(ERRORS[2]))} | "
+                      + ", ".join(_fmt(r["declared_true"].get(m)) for m in ERRORS[:3])
+                      + f" | {r['seconds']:.0f} |", flush=True)
                 for d in r["disagreement"]:
                     print(f"|   | said: {d} |", flush=True)
     if rows:
