@@ -51,6 +51,10 @@ class TemperatureConfig:
     lambda_s: float = 10.0  # 1/s, thermistor
     lambda_e: float | None = None  # 1/s, enclosure
     alpha_housing: float | None = None
+    #: the temperature the bus's relative humidity refers to: "static" (the ambient air's,
+    #: as the probe's compensated output and both flight generators give it) or "sensor"
+    #: (the housing's, which the air reaches warmed by the dynamic heating)
+    rh_reference: str = "static"
 
 
 @dataclass
@@ -162,7 +166,11 @@ def parse_aircraft(data: dict, source: str = "<dict>") -> AircraftConfig:
         lambda_s=_number(t, "lambda_s", 10.0, source, "temperature"),
         lambda_e=_number(t, "lambda_e", None, source, "temperature"),
         alpha_housing=_number(t, "alpha_housing", None, source, "temperature"),
+        rh_reference=t.get("rh_reference", "static"),
     )
+    if cfg.temperature.rh_reference not in ("static", "sensor"):
+        raise ConfigError(f"{source}: [temperature].rh_reference must be \"static\" or "
+                          f"\"sensor\", not {cfg.temperature.rh_reference!r}")
     w = data.get("wing", {})
     droop = w.get("parked_droop", True)
     if not isinstance(droop, bool):

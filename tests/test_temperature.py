@@ -426,3 +426,22 @@ def test_simulated_calibration_flight_end_to_end():
     ok = level & ((prod["qc_flags"].to_numpy() & 0x3F) == 0)
     err = prod["static_temperature_c"].to_numpy() - true_c
     assert np.sqrt(np.mean(err[ok] ** 2)) < 0.03
+
+
+def test_the_bus_relative_humidity_refers_to_the_static_temperature():
+    """``[temperature].rh_reference``: an ambient RH (both flight generators and the probe's
+    compensated output) is turned into vapour at the static temperature, not at the
+    sensor's 4 degC warmer one, which would put a quarter more water into c_p (exactly:
+    the c_p used is that of the air at the static temperature the iteration returns)."""
+    from processing.airdata import moist_air_from_rh
+    from processing.temperature.product import _air_state
+
+    q, p = np.full(3, 5000.0), np.full(3, 90000.0)
+    t_sensor = np.full(3, 297.15)
+    rh = np.full(3, 80.0)
+    sol, cp = _air_state(q, p, t_sensor, rh, 0.70, "static")
+    want = moist_air_from_rh(rh, sol.static_temperature_k, p).cp_j_kg_k
+    np.testing.assert_allclose(cp, want, rtol=1e-4)
+    _, cp_sensor = _air_state(q, p, t_sensor, rh, 0.70, "sensor")
+    assert np.all(t_sensor - sol.static_temperature_k > 3.0)
+    assert np.all(cp_sensor > cp)

@@ -152,14 +152,28 @@ def pressure_altitude_m(static_pa) -> np.ndarray:
     return 44330.77 * (1.0 - (np.asarray(static_pa, dtype=float) / 101325.0) ** 0.190263)
 
 
-def _air_state(q_pa, p_pa, t_k, rh_pct, recovery):
-    """Moist constants from RH at the sensor temperature, then the section-6 TAS iteration."""
-    rh = np.asarray(rh_pct, dtype=float)
-    air = moist_air_from_rh(np.where(np.isfinite(rh), rh, 0.0), t_k, p_pa)
-    cp = np.where(np.isfinite(air.cp_j_kg_k), air.cp_j_kg_k, CP_DRY_J_KG_K)
-    gamma = np.where(np.isfinite(air.gamma), air.gamma, GAMMA_DRY)
-    r = np.where(np.isfinite(air.r_j_kg_k), air.r_j_kg_k, R_DRY_J_KG_K)
-    sol = tas_with_temperature_iteration(q_pa, p_pa, t_k, recovery, cp, gamma, r)
+def _air_state(q_pa, p_pa, t_k, rh_pct, recovery, rh_reference: str = "static"):
+    """Moist constants from RH, then the section-6 TAS iteration.
+
+    The RH refers to the static temperature (``rh_reference = "static"``: the constants are
+    taken once at the sensor temperature, then again at the static temperature that gives)
+    or to the sensor's (``"sensor"``). Read at the sensor's 3-4 degC of dynamic heating, an
+    ambient RH puts a quarter more vapour into c_p than the air holds, which the recovery
+    factor's estimate then takes up (+0.0036 at 0.78 on the calibration flight).
+    """
+    rh = np.where(np.isfinite(np.asarray(rh_pct, dtype=float)), rh_pct, 0.0)
+
+    def solve(t_rh_k):
+        air = moist_air_from_rh(rh, t_rh_k, p_pa)
+        cp = np.where(np.isfinite(air.cp_j_kg_k), air.cp_j_kg_k, CP_DRY_J_KG_K)
+        gamma = np.where(np.isfinite(air.gamma), air.gamma, GAMMA_DRY)
+        r = np.where(np.isfinite(air.r_j_kg_k), air.r_j_kg_k, R_DRY_J_KG_K)
+        return tas_with_temperature_iteration(q_pa, p_pa, t_k, recovery, cp, gamma, r), cp
+
+    sol, cp = solve(t_k)
+    if rh_reference == "static":
+        sol, cp = solve(np.where(np.isfinite(sol.static_temperature_k),
+                                 sol.static_temperature_k, t_k))
     return sol, cp
 
 
@@ -261,7 +275,8 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
     recovery, recovery_source = recovery_in_use(config)
     if recovery_source == "nominal":
         flags |= QC_NOMINAL_RECOVERY
-    sol_u, cp = _air_state(q, p, therm_c + KELVIN, rh, recovery)
+    sol_u, cp = _air_state(q, p, therm_c + KELVIN, rh, recovery,
+                           config.temperature.rh_reference)
     flags[~(sol_u.tas_ms >= options.min_tas_ms)] |= QC_LOW_TAS
     alt = _interp_alt(t, alt_time_s, alt_m)
     level_alt = alt if np.isfinite(alt).mean() > 0.5 else pressure_altitude_m(p)
@@ -270,7 +285,8 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
 
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.05
     report = {"recovery": recovery, "recovery_source": recovery_source,
-              "cp": "moist air from RH at the thermistor temperature (airdata)",
+              "cp": f"moist air from RH at the {config.temperature.rh_reference} "
+                    "temperature (airdata)",
               "qc_bits": dict(QC_BITS), "samples": int(t.size), "sample_interval_s": dt}
     lag_on = config.models("housing_lag")
     fit: CalibrationFit | None = None
