@@ -167,7 +167,8 @@ def summary_html(doc: dict) -> str:
     if its:
         found = "; ".join(
             f"<b>{html.escape(it['effect'])}</b> "
-            + (_fmt(final.get(it["effect"]) or it["parameters"]) + " &plusmn; "
+            + ("(added as filter states)" if in_model_text(it) else
+               _fmt(final.get(it["effect"]) or it["parameters"]) + " &plusmn; "
                + _fmt(it["uncertainty"]) if it["parameters"] else "(switched on)")
             + f" (p = {it['p_value']:.2g} against {it['threshold']:.2g}; explains "
               f"{100 * it['explained_fraction']:.1f} % of the residual power"
