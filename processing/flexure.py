@@ -580,6 +580,26 @@ def rigid_probe_accel(inp: FlexInputs, r: np.ndarray, v0: float) -> np.ndarray:
     return frames.mat_vec(frames.roll_matrix(np.full(inp.t.size, v0)), u)
 
 
+def bent_probe_accel(inp: FlexInputs, flex: pd.DataFrame) -> np.ndarray:
+    """Eq. 50 with the flexure product's bending and no sensor errors: what the probe senses
+    on the wing as it bends (``d``, ``d'``, ``d''`` and the tip roll ``delta_v``), so that
+    what is left of the probe's own triad is its timing and position, not the wing."""
+    tf = flex["gps_time_s"].to_numpy()
+
+    def at(col: str) -> np.ndarray:
+        if col not in flex:
+            return np.zeros(inp.t.size)
+        return np.nan_to_num(np.interp(inp.t, tf, flex[col].to_numpy(), left=0.0, right=0.0))
+
+    d, d1, d2, dv = at("d_m"), at("ddot_ms"), at("d2dot_ms2"), at("delta_v_rad")
+    rr = inp.r[None, :] + d[:, None] * inp.nv[None, :]
+    w = inp.w
+    u = (inp.f1 + d2[:, None] * inp.nv[None, :]
+         + 2.0 * d1[:, None] * np.cross(w, np.broadcast_to(inp.nv, w.shape))
+         + np.cross(inp.wd, rr) + np.cross(w, np.cross(w, rr)))
+    return frames.mat_vec(frames.roll_matrix(inp.v0 + dv), u)
+
+
 def apparent_bias_1g(xs: np.ndarray, inp: FlexInputs) -> np.ndarray:
     """What the filter attributes to the probe triad at the mean specific force (m/s^2).
 

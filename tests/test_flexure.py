@@ -319,3 +319,28 @@ def test_broken_probe_channel_degrades_the_stage_and_the_wind_falls_back(flight,
 
 def test_a_healthy_flight_is_ok(result):
     assert result.report["stages"]["flexure"]["status"] == "ok", result.report["stages"]
+
+
+def test_bent_probe_prediction_is_the_filters_own_eq50():
+    """``bent_probe_accel`` (the probe_rigid stream's prediction where the wing flexes) is
+    the flexure filter's Eq. 50 with its bending states and no sensor errors (1e-12)."""
+    from types import SimpleNamespace
+
+    from processing.flexure import bent_probe_accel, measurement
+
+    rng = np.random.default_rng(45)
+    n = 6
+    inp = SimpleNamespace(t=np.arange(n, dtype=float), f1=rng.normal(0, 3, (n, 3)),
+                          w=rng.normal(0, 0.2, (n, 3)), wd=rng.normal(0, 0.5, (n, 3)),
+                          r=np.array([-2.6, 8.4, 0.4]), nv=np.array([0.0, -0.113, -0.994]),
+                          v0=0.02)
+    states = rng.normal(0, [0.2, 0.5, 3.0, 0.01], (n, 4))
+    flex = pd.DataFrame({"gps_time_s": inp.t, "d_m": states[:, 0], "ddot_ms": states[:, 1],
+                         "d2dot_ms2": states[:, 2], "delta_v_rad": states[:, 3]})
+    got = bent_probe_accel(inp, flex)
+    h = np.zeros((3, 14))
+    for k in range(n):
+        x = np.zeros(15)
+        x[:4] = states[k]
+        want = measurement(x, inp.f1[k], inp.w[k], inp.wd[k], inp.r, inp.nv, inp.v0, h)
+        np.testing.assert_allclose(got[k], want, atol=1e-12)

@@ -7,7 +7,8 @@
 * ``carrier_phase`` — filter 2's double-difference innovations (cycles) with predicted std.
 * ``probe_accel`` — the flexure filter's accelerometer innovations (m/s^2).
 * ``probe_rigid`` — the probe accelerometers' x and y minus a rigid wing's prediction from
-  the IMU (m/s^2): the probe's timing and lever arm, free of the air's turbulence.
+  the IMU (m/s^2; ``BENT_PROBE_RIGID``: on the wing as the flexure product bends it): the
+  probe's timing and lever arm, free of the air's turbulence.
 * ``wind`` — the wind's departure from a smooth wind (1 Hz block means of the 20 Hz wind
   minus a least-squares spline in time with knots every ``WIND_KNOT_S``): what the probe,
   its lever arm and its timing get wrong shows up there (a flow-angle offset moves with
@@ -33,6 +34,13 @@ WIND_KNOT_S = 300.0
 WIND_BLOCK_S = 1.0
 #: Band of the probe_rigid stream (Hz): the aircraft's own motion, below the wing's mode.
 PROBE_RIGID_BAND_HZ = (0.1, 2.0)
+#: probe_rigid less the flexure product's bending where flexure is modelled. Off: with
+#: the bending removed the stream's fore-aft sensitivity is 2.5 times sharper and shows a
+#: -0.13 to -0.15 m probe position on clean mismatch flights whose probe was declared
+#: within 3 cm (seeds 427, 428, 475 of 400-438: two of them added), an inconsistency of the
+#: probe's kinematics or timing between simulator and chain that is not yet traced; the
+#: rigid-wing residual spreads it into the bending's noise (one of 100 added, 475).
+BENT_PROBE_RIGID = False
 
 
 def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame | None:
@@ -121,15 +129,26 @@ def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
-def rigid_probe_residual(state) -> tuple[np.ndarray, np.ndarray] | None:
+def rigid_probe_residual(state, bent: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
     """Times (s, at the sampling instant) and probe accelerometers minus what a rigid
-    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads."""
-    from processing.flexure import FlexOptions, flex_inputs, rigid_probe_accel
+    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads.
+
+    ``bent``: minus what the probe senses on the wing as the flexure product bends it
+    (``flexure.bent_probe_accel``) where wing flexure is modelled and the product exists.
+    The bending's own x and y terms (the tip's roll turning the load factor into y, the
+    turning of the bent position) otherwise stay in the residual, coloured and following the
+    aircraft's motion, where a fore-aft probe error takes up part of them: -0.19 m asked for
+    on a clean flight (mismatch seed 475) whose probe was declared 2 cm from the truth.
+    """
+    from processing.flexure import FlexOptions, bent_probe_accel, flex_inputs, rigid_probe_accel
 
     if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
         return None
     inp = flex_inputs(state, FlexOptions())
-    r = inp.z - rigid_probe_accel(inp, inp.r, inp.v0)
+    flex = state.products.get("flex") if bent and state.config.models("wing_flex") else None
+    pred = bent_probe_accel(inp, flex) if flex is not None else rigid_probe_accel(inp, inp.r,
+                                                                                 inp.v0)
+    r = inp.z - pred
     return inp.t[inp.ok], r[inp.ok]
 
 
@@ -327,12 +346,14 @@ def chain_streams(state, fixed_std: dict | None = None) -> dict[str, ResidualStr
         pa = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_accel"))
         if pa is not None:
             out["probe_accel"] = pa
-    pr = rigid_probe_accel_stream(state, rigid, fixed_std.get("probe_rigid"), "probe_rigid",
+    bent = rigid_probe_residual(state, bent=True) if BENT_PROBE_RIGID and \
+        state.config.models("wing_flex") and "flex" in state.products else rigid
+    pr = rigid_probe_accel_stream(state, bent, fixed_std.get("probe_rigid"), "probe_rigid",
                                   "xy", PROBE_RIGID_BAND_HZ)
     if pr is not None:
         if state.config.models("wing_flex"):
-            # A rigid-wing residual carries the wing's bending under the load factor (the tip
-            # rolls with it) by construction: modelled physics, not unexplained structure.
+            # What the bending estimate misses of the tip's roll under the load factor is
+            # modelled physics, not unexplained structure.
             pr.meta["expected_motion"] = ["accel_down_ms2"]
         out["probe_rigid"] = pr
     if "wind" in state.products:
