@@ -23,12 +23,6 @@ CASES = [
     ("probe_lever_arm", 0.5, 0.1),  # m, fore-aft
     ("recovery_factor", 0.78, 0.02),  # delta from the declared 0.70
 ]
-#: Cases whose true errors after the loop do not come within 10 % of those with the effect
-#: declared at its true value (measured on this flight): the recovery factor, estimated
-#: within its 0.02 tolerance, leaves 0.041 degC against 0.014 (0.01 of recovery error is
-#: 0.04 degC of static temperature at 90 m/s).
-SHORT_OF_DECLARED = {"recovery_factor"}
-
 
 @pytest.mark.parametrize(("effect", "value", "tolerance"), CASES)
 def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, tolerance):
@@ -40,14 +34,37 @@ def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, 
     assert row["estimate"] == pytest.approx(row["truth"], abs=tolerance)
     target = "temperature_rms_c" if effect == "recovery_factor" else "wind_horizontal_rms_ms"
     assert row["after"][target] < row["before"][target]
-    assert within_declared(row) is (effect not in SHORT_OF_DECLARED), (
-        row["after_loop"], row["declared_true"])
+    assert within_declared(row), (row["after_loop"], row["declared_true"])
     if effect == "antenna_lever_arm":
         # The lag the filter estimates is named with its confounding: 1000 / V ms of lag per
         # metre (12 ms at the calibration flight's 83 m/s), and the bound it leaves.
         c = row["state_confounding"]
         assert c["with_state"] == "gps_lag" and 8.0 < abs(c["lag_ms_per_m"]) < 20.0
         assert c["dx_std_lag_free_m"] >= c["dx_std_lag_known_m"] > 0.0
+
+
+def test_the_recovery_factor_is_fitted_beside_the_housing_constants(tmp_path):
+    """The recovery from the flight's own calibration fit with lambda_e and alpha free
+    (``recovery_calibration``), so the declared housing constants' errors (here lambda_s
+    +6 %, alpha +0.012) do not enter: 0.7801 for 0.78 on seed 100, where the Gauss-Newton
+    step on the level leg's speed changes alone read 0.7913."""
+    from processing.config import load_aircraft
+    from processing.diagnostics.flight_chain import FlightChain
+    from processing.ingest.flights import ingest
+    from processing.simulation.run import simulate
+    from processing.temperature.product import recovery_calibration
+
+    simulate("calibration", 100, tmp_path, {"recovery_factor": 0.78}, ["recovery_factor"],
+             mismatch=True)
+    cfg = load_aircraft(tmp_path / "aircraft.toml")
+    flight = ingest(tmp_path / "drive", bus_path=cfg.dbc,
+                    min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+    cal = recovery_calibration(FlightChain(flight, None, probe_window_s=None)
+                               .run(cfg).extra["state"])
+    # a quarter of the issue's 0.02: 0.005 is 0.02 degC at 90 m/s, the effect's negligible size
+    assert cal["eta"] == pytest.approx(0.78, abs=0.005)
+    assert 0.0 < cal["sigma_eta"] < 0.01 and cal["profiles"] >= 2
+    assert cal["lambda_e"] == pytest.approx(0.0155, rel=0.1)
 
 
 def test_an_undeclared_housing_lag_is_fitted_within_ten_percent():

@@ -30,6 +30,7 @@ the estimated value itself). The simulator's model of each effect is in
 from __future__ import annotations
 
 import copy
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -38,7 +39,9 @@ from processing.config import AircraftConfig, ConfigError
 from processing.diagnostics.lag_confounding import lag_lever_confounding
 from processing.diagnostics.loop import Candidate
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
-from processing.temperature.product import recovery_in_use
+from processing.temperature.product import recovery_calibration, recovery_in_use
+
+log = logging.getLogger(__name__)
 
 NAV = "nav"
 WIND = "wind"
@@ -110,6 +113,33 @@ def _recovery(cfg, values):
     out.temperature.recovery = recovery_in_use(cfg)[0] + values["delta"]
     out.model["recovery_factor"] = True
     return out
+
+
+def _recovery_from_calibration(cfg, chain):
+    """The recovery factor of the flight's own calibration fit (``recovery_calibration``),
+    as the candidate's ``delta`` from the recovery in use; None where the fit cannot be made.
+
+    On a level leg whose speed holds (30 s) are shorter than the enclosure's time constant
+    (40 s), housing constants declared a few per cent off leave a transient after every speed
+    change that a recovery error would also explain: the Gauss-Newton step on the level-leg
+    stream read +0.013 high on average over five mismatch seeds at 0.78, where the joint fit
+    with the housing constants free, pinned by the climbs and descents, reads within 0.003.
+    """
+    state = chain.run(cfg, changed="recovery_factor").extra.get("state")
+    if state is None:
+        return None
+    try:
+        cal = recovery_calibration(state)
+    except ValueError as exc:
+        log.info("recovery calibration fit not possible", extra={"reason": str(exc)})
+        return None
+    delta = cal["eta"] - recovery_in_use(cfg)[0]
+    declared = cfg.models("housing_lag") and cfg.temperature.lambda_e is not None
+    return ({"delta": delta}, {"delta": cal["sigma_eta"]},
+            {"method": "calibration fit of eta beside lambda_e and alpha (Eqs. 70-78; "
+                       "climbs and descents included)", **cal,
+             "declared_lambda_e": cfg.temperature.lambda_e if declared else None,
+             "declared_alpha": cfg.temperature.alpha_housing if declared else None})
 
 
 def _switch(key: str):
@@ -248,6 +278,8 @@ def _reference_catalogue() -> list[Candidate]:
         Candidate("recovery_factor", ["delta"], [0.03], ["temperature_level"],
                   "static temperature ~ V^2 at constant altitude",
                   _recovery, _recovery, _in_model("recovery_factor"), bounds={"delta": 0.3},
-                  value_added=True),
+                  # 0.005 is 0.02 degC of static temperature at 90 m/s
+                  negligible={"delta": 0.005},
+                  value_added=True, direct_estimate=_recovery_from_calibration),
     ]
 

@@ -110,6 +110,10 @@ class Candidate:
     #: (config, ChainRun) -> dict or None: how far the signature coincides with a state
     #: the model already estimates (which takes up part of the effect), for the report
     state_confounding: Any = None
+    #: (config, chain) -> (values, std, details) or None: the effect's own estimator on the
+    #: flight (the paper's calibration fit of the recovery factor), used instead of the
+    #: Gauss-Newton steps once the score test has found the effect; None: not possible here
+    direct_estimate: Any = None
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
@@ -355,10 +359,19 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
     non-linearly (filters re-weighting, gates) a few steps about the estimate finish it.
     A step that does not lower the residual power is halved (a line search), and the
     estimate is kept inside the effect's plausible range. A model option the candidate
-    switches on stays on while its parameters are refined.
+    switches on stays on while its parameters are refined. A candidate with its own
+    estimator (``direct_estimate``) takes that estimate instead, where it can be made.
     """
     estimate = {k: res.parameters[k] for k in cand.parameters}
-    if cand.parameters:
+    direct = cand.direct_estimate(config, chain) if cand.direct_estimate is not None else None
+    if direct is not None:
+        values, std, details = direct
+        res.direct = {**details, "score_estimate": dict(estimate),
+                      "score_uncertainty": {k: res.uncertainty.get(k) for k in estimate}}
+        estimate = {k: float(values[k]) for k in cand.parameters}
+        res.uncertainty.update({k: float(std[k]) for k in cand.parameters})
+        res.variance_dof = float("inf")
+    elif cand.parameters:
         run = chain.run(cand.nudge(config, estimate), changed=cand.name)
         rss = _rss(run, cand.streams)
         for _ in range(steps):
@@ -648,6 +661,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "p_value": res.p_value,
             "threshold": threshold,
             "explained_fraction": res.explained_fraction,
+            # a dedicated estimator's value and how it was made (the score's own step kept)
+            **({"estimate_source": res.direct} if res.direct else {}),
             "confounded_with": [c for c in conf if c["correlation"] > 0.7],
             # the next significant candidates, however far their signatures coincide
             "confounding": conf,

@@ -160,6 +160,26 @@ def in_model_text(it: dict) -> str:
     return f"; the filter estimates {pairs} {STATE_UNITS[it['effect']]}"
 
 
+def estimate_source_text(it: dict) -> str:
+    """How a dedicated estimator made the value, what it asks of the constants fitted beside
+    it, and the score step it replaced (the recovery factor's calibration fit)."""
+    src = it.get("estimate_source")
+    if not src:
+        return ""
+    text = f"; {src['method']}"
+    if "eta" in src:
+        text += (f": recovery {src['eta']:.4f} &plusmn; {src['sigma_eta']:.4f}, beside "
+                 f"lambda_e {src['lambda_e']:.5f} &plusmn; {src['sigma_lambda_e']:.5f} 1/s and "
+                 f"alpha {src['alpha']:.3f} &plusmn; {src['sigma_alpha']:.3f}")
+        if src.get("declared_lambda_e") is not None:
+            text += (f" (declared {src['declared_lambda_e']:.5f} and "
+                     f"{src['declared_alpha']:.3f}, kept)")
+    score = src.get("score_estimate")
+    if score:
+        text += f"; the score step alone gave {_fmt(score)}"
+    return html.escape(text, quote=False).replace("&amp;plusmn;", "&plusmn;")
+
+
 def summary_html(doc: dict) -> str:
     """The report's first lines: found, how sure, what it changed, what is left, degraded."""
     its = doc["iterations"]
@@ -172,7 +192,7 @@ def summary_html(doc: dict) -> str:
                + _fmt(it["uncertainty"]) if it["parameters"] else "(switched on)")
             + f" (p = {it['p_value']:.2g} against {it['threshold']:.2g}; explains "
               f"{100 * it['explained_fraction']:.1f} % of the residual power"
-            + in_model_text(it)
+            + in_model_text(it) + estimate_source_text(it)
             + (f"; {html.escape(it['state_confounding']['description'])}"
                if it.get("state_confounding") else "")
             + "".join(f"; confounded with {html.escape(c['effect'])}, correlation "

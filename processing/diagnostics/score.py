@@ -97,6 +97,9 @@ class ScoreResult:
     #: per stream: the same test on that stream's rows alone (``by_stream``), when the
     #: signature lives in more than one
     by_stream: dict = field(default_factory=dict)
+    #: where the parameters came from a dedicated estimator instead of Gauss-Newton steps
+    #: (``Candidate.direct_estimate``): its method and details, and the score's own step
+    direct: dict = field(default_factory=dict)
 
     @property
     def variance_choices(self) -> int:

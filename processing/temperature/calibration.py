@@ -363,6 +363,8 @@ class CalibrationFit:
     #: the climbs and descents that entered the cost (empty: level segments only)
     profiles: list[dict] = field(default_factory=list)
     residuals: pd.DataFrame | None = None
+    #: std of eta with lambda_e and alpha free beside it (None: eta held, or none free)
+    sigma_eta: float | None = None
 
     def summary(self) -> dict:
         """JSON-ready parameters, uncertainties and cost (no residual table)."""
@@ -440,20 +442,58 @@ def integrated_autocorrelation(r: np.ndarray) -> float:
     return float(max(1.0, 1.0 + 2.0 * acf[1:stop].sum()))
 
 
-def _covariance(prob: _Problem, x: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """(parameter covariance, residual RMS, effective sample count) at the solution."""
+#: batch length (s) of the batch-means check on the residuals' correlation time: the air's
+#: wander along a leg and the enclosure's 40 s response make them red on this scale
+BATCH_S = 60.0
+
+
+def batch_means_factor(r: np.ndarray, batch: int) -> float:
+    """Variance inflation of a mean from batch means: ``batch`` var(batch means) / var(r)
+    (>= 1; 1 with fewer than 8 batches)."""
+    r = np.asarray(r, dtype=float) - np.mean(r)
+    n_b = r.size // max(int(batch), 1)
+    if n_b < 8 or not np.any(r):
+        return 1.0
+    means = r[: n_b * batch].reshape(n_b, batch).mean(axis=1)
+    return float(max(1.0, batch * np.var(means) / np.var(r)))
+
+
+def _covariance(prob: _Problem, x: np.ndarray) -> tuple[np.ndarray, float, float, float | None]:
+    """(covariance of the free lag parameters, residual RMS, effective sample count, std of
+    the fitted eta with the lag parameters free beside it: None where eta is held)."""
     r = prob.residual(x)
     h = 1e-4 * np.maximum(np.abs(x), 1e-3)
     jac = np.column_stack([(prob.residual(x + e) - prob.residual(x - e)) / (2.0 * e[k])
                            for k, e in enumerate(np.diag(h))])
-    tau = integrated_autocorrelation(r)
+    # The acf summed to its first negative value stops at the deconvolved noise's negative
+    # lobe (under a second) on some flights and misses the red part: seed 101 of the
+    # calibration flight read 8250 effective samples of 28221, against 36 on seed 100.
+    tau = max(integrated_autocorrelation(r),
+              batch_means_factor(r, int(round(BATCH_S / prob.blocks.dt_s))))
     n_par = x.size + prob.design.shape[1]
     s2 = float(r @ r) / max(r.size - n_par, 1) * tau
     try:
         cov = s2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         cov = np.full((x.size, x.size), np.inf)
-    return cov, float(np.sqrt(np.mean(r**2))), r.size / tau
+    return cov, float(np.sqrt(np.mean(r**2))), r.size / tau, _eta_sigma(prob, x, s2)
+
+
+def _eta_sigma(prob: _Problem, x: np.ndarray, s2: float) -> float | None:
+    """Std of eta in the joint linearised fit: the target's change with the lag parameters
+    beside the design's columns (T_0 per segment, the profile, eta last)."""
+    if not prob.fit_eta or not prob.design.shape[1] or not np.any(prob.design[:, -1]):
+        return None
+    h = 1e-4 * np.maximum(np.abs(x), 1e-3)
+    dy = [(prob.target(prob.deconvolved(prob.full(x + e)))
+           - prob.target(prob.deconvolved(prob.full(x - e)))) / (2.0 * e[k])
+          for k, e in enumerate(np.diag(h))]
+    jac = np.column_stack([*dy, prob.design])
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return None
+    return float(np.sqrt(max(cov[-1, -1], 0.0)))
 
 
 def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[CalibrationSegment],
@@ -496,8 +536,9 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
     sigma = np.zeros(2)
     rms = float(np.sqrt(np.mean(prob.residual(x) ** 2)))
     n_eff = float(prob.use.size)
+    sigma_eta = None
     if prob.free:
-        cov, rms, n_eff = _covariance(prob, x)
+        cov, rms, n_eff, sigma_eta = _covariance(prob, x)
         sigma[prob.free] = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     t0, eta_fit = prob.linear(x)
     resid = prob.residual(x)
@@ -513,7 +554,8 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
     return CalibrationFit(
         lambda_e=float(full[0]), alpha=float(full[1]),
         sigma_lambda_e=float(sigma[0]), sigma_alpha=float(sigma[1]),
-        eta=eta_fit, t0=[float(v) for v in t0], cost=prob.cost(x), rms_residual=rms,
+        eta=eta_fit, sigma_eta=sigma_eta, t0=[float(v) for v in t0], cost=prob.cost(x),
+        rms_residual=rms,
         n_samples=int(prob.use.size), n_effective=n_eff, method=method,
         iterations=iterations, converged=converged, fixed=dict(fixed or {}),
         segments=[{**asdict(s), "duration_s": s.duration_s} for s in segments],

@@ -44,6 +44,7 @@ bit   value  meaning
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -241,16 +242,30 @@ def _noise_report(dt_s, params, options) -> dict:
             "output_rms_c": {k: gain * v for k, v in inputs.items()}}
 
 
-def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
-                              alt_time_s=None, alt_m=None,
-                              options: TemperatureOptions | None = None) -> TemperatureResult:
-    """temperature.parquet columns, calibration residuals and the report from an ADP stream.
+@dataclass
+class _Record:
+    """The ADP record prepared for the stage and for calibration fits (one time base)."""
 
-    ``alt_time_s``/``alt_m``: a height record (GPS seconds, m) interpolated to the ADP times
-    for the ``alt_m`` column and for finding calibration segments (pressure altitude when
-    absent). See the module docstring for the steps and the flags.
-    """
-    options = options or TemperatureOptions()
+    t: np.ndarray  # GPS s, sampling instants
+    q: np.ndarray  # Pa
+    p: np.ndarray  # Pa
+    rh: np.ndarray  # %
+    therm_c: np.ndarray  # thermistor, NaN where invalid or missing
+    flags: np.ndarray  # QC bits so far
+    missing: np.ndarray
+    recovery: float
+    recovery_source: str
+    sol_u: Any  # air state from the uncorrected thermistor
+    cp: np.ndarray  # J/kg/K
+    alt: np.ndarray  # m, the height record at the ADP times
+    level_alt: np.ndarray  # m, what calibration segments are found on
+    tas_cal: np.ndarray  # m/s, NaN where a sample is unfit for calibration
+
+
+def _prepared_record(adp: pd.DataFrame, config: AircraftConfig, alt_time_s, alt_m,
+                     options: TemperatureOptions) -> _Record:
+    """Sampling instants, QC bits, the air state and the calibration airspeed of an ADP
+    stream (the known ADP delay applied)."""
     known = config.known("adp_time_offset")
     if known and "ms" in known:
         # The air data's sampling instants: the stamps less the known ADP delay.
@@ -282,6 +297,25 @@ def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
     level_alt = alt if np.isfinite(alt).mean() > 0.5 else pressure_altitude_m(p)
     # samples unfit for calibration are hidden from it through a NaN airspeed
     tas_cal = np.where((flags & QC_BAD) == 0, sol_u.tas_ms, np.nan)
+    return _Record(t, q, p, rh, therm_c, flags, missing, recovery, recovery_source, sol_u, cp,
+                   alt, level_alt, tas_cal)
+
+
+def build_temperature_product(adp: pd.DataFrame, config: AircraftConfig,
+                              alt_time_s=None, alt_m=None,
+                              options: TemperatureOptions | None = None) -> TemperatureResult:
+    """temperature.parquet columns, calibration residuals and the report from an ADP stream.
+
+    ``alt_time_s``/``alt_m``: a height record (GPS seconds, m) interpolated to the ADP times
+    for the ``alt_m`` column and for finding calibration segments (pressure altitude when
+    absent). See the module docstring for the steps and the flags.
+    """
+    options = options or TemperatureOptions()
+    rec = _prepared_record(adp, config, alt_time_s, alt_m, options)
+    t, q, p, rh, therm_c, flags, missing = (rec.t, rec.q, rec.p, rec.rh, rec.therm_c,
+                                            rec.flags, rec.missing)
+    recovery, recovery_source, sol_u, cp = rec.recovery, rec.recovery_source, rec.sol_u, rec.cp
+    alt, level_alt, tas_cal = rec.alt, rec.level_alt, rec.tas_cal
 
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.05
     report = {"recovery": recovery, "recovery_source": recovery_source,
@@ -391,3 +425,36 @@ def temperature_stage(state, options: TemperatureOptions | None = None) -> None:
     if n_bad > 0.01 * max(int(measured.sum()), 1):
         health.degrade(f"{n_bad} samples outside physical limits (QC bit 11)")
     stage_health.record(state.report, "temperature", health)
+
+
+def recovery_calibration(state, options: TemperatureOptions | None = None) -> dict:
+    """The recovery factor from this flight's calibration legs, climbs and descents, fitted
+    beside the housing constants (Eqs. 70-78 with eta, lambda_e and alpha all free).
+
+    The paper's own calibration: a recovery error on a level leg with speed holds shorter
+    than the enclosure's time constant looks much like a few per cent of error in a declared
+    lambda_e or alpha, so the recovery is fitted with them free, the climbs and descents
+    pinning the lag. Returns ``eta``, ``sigma_eta`` and the housing constants fitted beside
+    it; raises ValueError where the flight has no calibration leg or the fit leaves eta
+    undetermined.
+    """
+    options = options or TemperatureOptions()
+    adp = state.flight.streams.get("adp")
+    if adp is None or len(adp) == 0:
+        raise ValueError("no ADP stream in this flight")
+    alt_t, alt_h, _ = altitude_record(state)
+    rec = _prepared_record(adp, state.config, alt_t, alt_h, options)
+    segments = find_calibration_segments(rec.t, rec.level_alt, rec.tas_cal,
+                                         options.alt_tolerance_m, options.min_speed_change_ms,
+                                         options.segment_settle_s)
+    profiles = find_profile_segments(rec.t, rec.level_alt) if segments else None
+    fit = fit_housing_lag(rec.t, rec.therm_c, rec.tas_cal, rec.cp, segments,
+                          state.config.temperature.lambda_s, options.method, True,
+                          rec.recovery, options.cutoff_hz, options.order, options.max_gap_s,
+                          None, alt_m=rec.level_alt, profiles=profiles)
+    if fit.sigma_eta is None or not np.isfinite(fit.sigma_eta):
+        raise ValueError("the calibration fit leaves the recovery factor undetermined")
+    return {"eta": fit.eta, "sigma_eta": fit.sigma_eta, "lambda_e": fit.lambda_e,
+            "alpha": fit.alpha, "sigma_lambda_e": fit.sigma_lambda_e,
+            "sigma_alpha": fit.sigma_alpha, "segments": len(fit.segments),
+            "profiles": len(fit.profiles), "converged": fit.converged}
