@@ -117,6 +117,29 @@ def test_undeclared_accelerometer_biases_are_found_as_filter_states(tmp_path):
     assert any("the filter estimates" in p.read_text() for p in page)
 
 
+def test_an_undeclared_gyro_bias_is_reported_as_its_flight_mean(tmp_path):
+    """200 deg/h-grade gyro biases left out, which the simulator drifts by 30 % of their
+    size: found first and reported as the smoothed track's mean with its std and its spread
+    over the flight; each axis within 4 std of the truth's mean over the same span (a track
+    lags a drift faster than filter 1's random walk, so its last epoch is not the answer).
+    Measured: -5.7, +1.5, +1.4 deg/h against a std of 2.0; the track moves by 16, 7, 5."""
+    doc, truth = _diagnose(tmp_path, 24, {"gyro_bias": 200.0}, ["gyro_bias"])
+    assert doc["iterations"], doc["tested"]
+    first = doc["iterations"][0]
+    assert first["effect"] == "gyro_bias"
+    err_t = pd.read_parquet(truth / "imu_errors.parquet")
+    t = err_t["gps_time_s"].to_numpy()
+    true_dph = np.degrees([err_t[f"gyro_bias_{a}_rads"].to_numpy()[t > t[0] + 60.0].mean()
+                           for a in "xyz"]) * 3600.0
+    err = np.asarray(first["in_model_estimate"]) - true_dph
+    std = np.asarray(first["in_model_uncertainty"], float)
+    spread = np.asarray(first["in_model_spread"], float)
+    assert np.all(std > 0.0) and np.all(spread >= 0.0)
+    assert np.all(np.abs(err) < 4.0 * std), (err, std)
+    page = (tmp_path / "report").rglob("report.html")
+    assert any("flight mean of the smoothed track" in p.read_text() for p in page)
+
+
 def test_undeclared_wing_flexure_is_found_in_the_probe_accelerometers(tmp_path):
     """The wing's bending left out: the probe accelerometers keep the 4 Hz mode beyond a
     rigid wing's prediction; the flexure filter is added and the vertical wind error falls

@@ -91,7 +91,8 @@ def true_parameter(effect: str, value: float, truth_dir: Path):
 def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
     """True values of an effect the model carries as filter states, in the report's units.
 
-    Accelerometer biases in mg, gyro biases in deg/h at the end of the flight (they drift),
+    Accelerometer biases in mg, gyro biases in deg/h as their mean after the first minute
+    (they drift; the smoother's report gives its track's mean over the same span),
     cross-axis angles in mrad in the order dpsi1 dtheta1 dpsi2 dphi2 dtheta3 dphi3, the
     housing's lambda_e in 1/s.
     """
@@ -100,7 +101,10 @@ def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
         return np.array([par[f"accel_bias_{a}"] for a in "xyz"]) / 9.80665e-3
     if effect == "gyro_bias":
         err = pd.read_parquet(truth_dir / "imu_errors.parquet")
-        return np.degrees(np.array([err[f"gyro_bias_{a}_rads"].iloc[-1] for a in "xyz"])) * 3600
+        t = err["gps_time_s"].to_numpy()
+        late = t > t[0] + 60.0
+        return np.degrees(np.array([err[f"gyro_bias_{a}_rads"].to_numpy()[late].mean()
+                                    for a in "xyz"])) * 3600
     if effect == "housing_lag":
         return np.array([par["lambda_e"]])
     if effect in ("accel_cross_axis", "gyro_cross_axis"):

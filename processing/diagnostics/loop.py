@@ -671,6 +671,8 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
             # the filter's own standard deviation of it (sensor errors carried as states)
             "in_model_uncertainty": run.extra.get("estimates", {}).get(f"{cand.name}_std"),
+            # how far the smoothed track moves over the flight (a drifting bias)
+            "in_model_spread": run.extra.get("estimates", {}).get(f"{cand.name}_spread"),
             "state_confounding": (cand.state_confounding(config, run_before)
                                   if cand.state_confounding is not None else None),
             "streams": cand.streams,

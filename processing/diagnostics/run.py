@@ -151,13 +151,19 @@ STATE_UNITS = {"accel_bias": "mg (x y z)", "gyro_bias": "deg/h (x y z)",
 
 
 def in_model_text(it: dict) -> str:
-    """The filter's own estimate of a sensor error it now carries, with its std."""
+    """The filter's own estimate of a sensor error it now carries, with its std, and how far
+    the smoothed track moves over the flight."""
     est, std = it.get("in_model_estimate"), it.get("in_model_uncertainty")
     if it["effect"] not in STATE_UNITS or not isinstance(est, list):
         return ""
     pairs = ", ".join(f"{v:+.2f}" + (f" &plusmn; {s:.2f}" if std is not None else "")
                       for v, s in zip(est, std or [None] * len(est), strict=True))
-    return f"; the filter estimates {pairs} {STATE_UNITS[it['effect']]}"
+    text = f"; the filter estimates {pairs} {STATE_UNITS[it['effect']]}"
+    spread = it.get("in_model_spread")
+    if isinstance(spread, list):
+        text += (" (flight mean of the smoothed track, which moves by "
+                 + ", ".join(f"{v:.2f}" for v in spread) + " RMS over the flight)")
+    return text
 
 
 def estimate_source_text(it: dict) -> str:

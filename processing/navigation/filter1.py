@@ -1564,36 +1564,51 @@ def _report(opts, al, e, innov, epochs, n_fix, inputs) -> dict:
     return rep
 
 
-def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "") -> dict:
-    """Final sensor-model estimates, their standard deviations (``*_std_*``: the filter's
-    own, zero for a state not in the model) and the GPS-lag statistics after the first minute.
+def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "", over_flight: bool = False
+                         ) -> dict:
+    """Sensor-model estimates, their standard deviations (``*_std_*``: the filter's own, zero
+    for a state not in the model) and the GPS-lag statistics after the first minute.
 
     Biases in deg/h and mg, cross-axis angles in mrad (order of CROSS_AXIS_ANGLES), lag in
-    ms; the lag mean/std skip the first 60 s, where the estimate is still converging."""
+    ms; the lag mean/std skip the first 60 s, where the estimate is still converging. The
+    forward pass reports its last epoch; ``over_flight`` (the smoother's track) reports the
+    mean after the first minute, the mean of the track's std, and ``*_spread_*``, how far
+    the track moves over the flight (its std in time): a bias that drifts faster than the
+    filter's random walk lets it is found as its flight mean, while the track's value at
+    any one epoch lags the drift (calibration flight, 200 deg/h with the simulator's 30 %
+    drift: the mean within 0.3-2.6 deg/h, the last epoch 17-30 deg/h off, std 2.4)."""
     if not len(epochs):
         return {}
-    last = epochs.iloc[-1]
     names = ("dpsi1", "dtheta1", "dpsi2", "dphi2", "dtheta3", "dphi3")
     lag = epochs["gps_lag_s"].to_numpy()
     late = (epochs["gps_time_s"] > epochs["gps_time_s"].iloc[0] + 60.0).to_numpy().copy()
     if not late.any():
         late[:] = True
+    rows = epochs[late] if over_flight else epochs.iloc[[-1]]
+
+    def value(col: str, scale: float) -> float:
+        return float(rows[col].mean() / scale) if col in rows else float("nan")
+
+    groups = {
+        ("gyro_bias", "deg_h"): [(f"gyro_bias_{a}_rads", f"{b}_std_rads", _DEG_PER_H)
+                                 for a, b in zip("xyz", "pqr", strict=True)],
+        ("accel_bias", "mg"): [(f"accel_bias_{a}_ms2", f"accel_bias_{a}_std_ms2", _MG)
+                               for a in "xyz"],
+        ("gyro_cross_axis", "mrad"): [(f"gyro_cross_{a}_rad", f"gyro_cross_{a}_std_rad", 1e-3)
+                                      for a in names],
+        ("accel_cross_axis", "mrad"): [
+            (f"accel_cross_{a}_rad", f"accel_cross_{a}_std_rad", 1e-3) for a in names],
+    }
+    out = {}
+    for (name, unit), cols in groups.items():
+        out[f"{prefix}{name}_{unit}"] = [value(c, sc) for c, _, sc in cols]
+        out[f"{prefix}{name}_std_{unit}"] = [value(sd, sc) for _, sd, sc in cols]
+        if over_flight:
+            out[f"{prefix}{name}_spread_{unit}"] = [
+                float(rows[c].std(ddof=0) / sc) if c in rows else float("nan")
+                for c, _, sc in cols]
     return {
-        f"{prefix}gyro_bias_deg_h": [float(last[f"gyro_bias_{a}_rads"] / _DEG_PER_H)
-                                     for a in "xyz"],
-        f"{prefix}accel_bias_mg": [float(last[f"accel_bias_{a}_ms2"] / _MG) for a in "xyz"],
-        f"{prefix}gyro_cross_axis_mrad": [float(last[f"gyro_cross_{a}_rad"] * 1e3)
-                                          for a in names],
-        f"{prefix}accel_cross_axis_mrad": [float(last[f"accel_cross_{a}_rad"] * 1e3)
-                                           for a in names],
-        f"{prefix}gyro_bias_std_deg_h": [float(last.get(f"{a}_std_rads", np.nan) / _DEG_PER_H)
-                                         for a in "pqr"],
-        f"{prefix}accel_bias_std_mg": [float(last.get(f"accel_bias_{a}_std_ms2", np.nan) / _MG)
-                                       for a in "xyz"],
-        f"{prefix}gyro_cross_axis_std_mrad": [
-            float(last.get(f"gyro_cross_{a}_std_rad", np.nan) * 1e3) for a in names],
-        f"{prefix}accel_cross_axis_std_mrad": [
-            float(last.get(f"accel_cross_{a}_std_rad", np.nan) * 1e3) for a in names],
+        **out,
         f"{prefix}gps_lag_ms": {"mean": float(np.mean(lag[late]) * 1e3),
                                 "std": float(np.std(lag[late]) * 1e3),
                                 "final": float(lag[-1] * 1e3)},

@@ -222,7 +222,7 @@ def smooth(result: Filter1Result) -> Filter1Result:
     epochs = epoch_table(st["ep_t"], att, e["rate"], cov, ix, nom)
     report = dict(result.report)
     report["smoothed"] = True
-    report.update(sensor_model_summary(epochs, prefix="smoothed_"))
+    report.update(sensor_model_summary(epochs, prefix="smoothed_", over_flight=True))
     store = dict(st)
     store["smoothed_error"] = es
     return Filter1Result(table, epochs, result.innovations, report, store, smoothed=True)
