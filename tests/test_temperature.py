@@ -445,3 +445,29 @@ def test_the_bus_relative_humidity_refers_to_the_static_temperature():
     _, cp_sensor = _air_state(q, p, t_sensor, rh, 0.70, "sensor")
     assert np.all(t_sensor - sol.static_temperature_k > 3.0)
     assert np.all(cp_sensor > cp)
+
+
+def test_the_block_jackknife_sees_a_slow_error_the_residual_hides():
+    """The recovery fit's second std (``calibration._jackknife_last``): with a regressor that
+    steps like a speed schedule and an AR(1) error correlated over a tenth of the record, the
+    jackknife's std follows the estimates' spread over 300 draws (0.82 of it; within 40 %:
+    20 blocks of a red error), where the white-residual std gives 0.09 of it."""
+    from processing.temperature.calibration import _jackknife_last
+
+    rng = np.random.default_rng(7)
+    n, rho = 2000, 0.99
+    step = np.repeat(rng.choice([0.0, 1.0], size=20), n // 20)
+    jac = np.column_stack([np.ones(n), step])
+    est, jack, white = [], [], []
+    for _ in range(300):
+        w = rng.standard_normal(n)
+        e = lfilter([np.sqrt(1.0 - rho**2)], [1.0, -rho], w, zi=[rho * w[0]])[0]
+        coef, *_ = np.linalg.lstsq(jac, e, rcond=None)
+        r = e - jac @ coef
+        est.append(coef[-1])
+        jack.append(_jackknife_last(jac, r))
+        cov = np.linalg.inv(jac.T @ jac) * (r @ r) / (n - 2)
+        white.append(np.sqrt(cov[-1, -1]))
+    spread = np.std(est)
+    assert np.mean(jack) == pytest.approx(spread, rel=0.4)
+    assert np.mean(white) < 0.5 * spread

@@ -493,7 +493,32 @@ def _eta_sigma(prob: _Problem, x: np.ndarray, s2: float) -> float | None:
         cov = s2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         return None
-    return float(np.sqrt(max(cov[-1, -1], 0.0)))
+    analytic = float(np.sqrt(max(cov[-1, -1], 0.0)))
+    return max(analytic, _jackknife_last(jac, prob.residual(x)))
+
+
+#: contiguous blocks of the delete-a-block jackknife of eta
+JACKKNIFE_BLOCKS = 20
+
+
+def _jackknife_last(jac: np.ndarray, r: np.ndarray, blocks: int = JACKKNIFE_BLOCKS) -> float:
+    """Delete-a-block jackknife std of the last parameter of the linearised fit ``r ~ jac d``.
+
+    Blocks are contiguous in time (the rows are in time order within each segment), each
+    longer than the residuals' correlation: air that wanders along a leg in step with the
+    speed schedule moves the estimate when the blocks that carry it are left out, where a
+    std read from the residual alone cannot see it (it is orthogonal to the fit's columns).
+    """
+    n = r.size
+    if n < 4 * blocks:
+        return 0.0
+    edges = np.linspace(0, n, blocks + 1).astype(int)
+    est = np.empty(blocks)
+    for g in range(blocks):
+        keep = np.ones(n, dtype=bool)
+        keep[edges[g]:edges[g + 1]] = False
+        est[g] = np.linalg.lstsq(jac[keep], r[keep], rcond=None)[0][-1]
+    return float(np.sqrt((blocks - 1) / blocks * np.sum((est - est.mean()) ** 2)))
 
 
 def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[CalibrationSegment],
