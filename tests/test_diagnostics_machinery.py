@@ -354,6 +354,40 @@ def test_an_estimate_beyond_the_configured_range_is_refused_and_said_so():
     assert [it["effect"] for it in d["iterations"]] == ["lag"]
 
 
+class StateToyChain(ToyChain):
+    """The toy whose model, once the lag is in it, reports its own estimate of it (as filter
+    1 reports the sensor errors it carries as states)."""
+
+    def __init__(self, data, own_ms: float):
+        super().__init__(data)
+        self.own_ms = own_ms
+
+    def run(self, config, changed=None):
+        out = super().run(config, changed)
+        if "lag" in config.model:
+            out.extra["estimates"] = {"lag": [self.own_ms]}
+        return out
+
+
+def test_an_effect_added_as_states_is_judged_on_the_models_own_estimate():
+    """A lag carried as states whose first step (80 ms) exceeds a 60 ms range is still
+    added when the model's own estimate once in it is plausible (50 ms), and refused, with
+    the range and that it was the model's own, when that is implausible too (70 ms)."""
+    lag = replace(toy_catalogue()[0], bounds={"ms": 60.0}, added_as_states=True)
+    data = toy_data(5, 0.08, 0.0)
+    d = closed_loop(StateToyChain(data, 50.0), ToyConfig(), [lag], alpha=0.01)
+    assert [it["effect"] for it in d["iterations"]] == ["lag"]
+    d = closed_loop(StateToyChain(data, 70.0), ToyConfig(), [lag], alpha=0.01)
+    assert d["iterations"] == []
+    said = [u["description"] for u in d["unexplained"] if "lag" in u["description"]]
+    assert len(said) == 1 and "model's own estimate" in said[0] and "70.0" in said[0]
+    assert "|ms| <= 60" in said[0]
+    # added as a value, the first step's 80 ms is refused as before
+    d = closed_loop(StateToyChain(data, 50.0), ToyConfig(),
+                    [replace(lag, added_as_states=False)], alpha=0.01)
+    assert d["iterations"] == []
+
+
 class WindowedToyChain(ToyChain):
     """The toy probed on its first half (as a long flight is probed on a window)."""
 

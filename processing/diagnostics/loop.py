@@ -114,6 +114,9 @@ class Candidate:
     #: flight (the paper's calibration fit of the recovery factor), used instead of the
     #: Gauss-Newton steps once the score test has found the effect; None: not possible here
     direct_estimate: Any = None
+    #: True when ``add`` makes the effect states the model estimates itself (sensor errors,
+    #: the GPS lag): its plausibility is then judged on the model's own estimate once added
+    added_as_states: bool = False
 
     def plausible(self, values: dict) -> bool:
         return all(abs(values.get(k, 0.0)) <= b for k, b in self.bounds.items())
@@ -404,6 +407,19 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
     return config, run, res
 
 
+def in_model_values(cand: Candidate, run: ChainRun) -> dict | None:
+    """The model's own estimate of an effect it carries as states, by parameter name (None
+    for an effect added as a value, or where the model reports none)."""
+    if not cand.added_as_states or not cand.parameters:
+        return None
+    est = run.extra.get("estimates", {}).get(cand.name)
+    if est is not None and cand.model_estimate is not None:
+        return {k: float(v) for k, v in cand.model_estimate(est).items()}
+    if not isinstance(est, list) or len(est) != len(cand.parameters):
+        return None
+    return {k: float(v) for k, v in zip(cand.parameters, est, strict=True)}
+
+
 def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
                 min_bias: float = 0.05, air_response: list | None = None) -> list[dict]:
     """Streams whose residuals still fail, named by stream, component, band and manoeuvre.
@@ -593,9 +609,13 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         # The negligible size is tested on the refined estimate (below): the first
         # Gauss-Newton step, taken at zero, can fall far short of a large effect (a 70 ms
         # GPS lag whose epochs the filter gates came out at 6 +- 2 ms).
+        # An effect added as filter states is judged plausible on the filter's own estimate
+        # once in the model (below), not on the first step about zero: six confounded gyro
+        # cross-axis angles stepped to 24.9 mrad against the 20 mrad range on the
+        # calibration flight (seed 102) and the effect was left out, w 0.309 m/s.
         significant = [(c, r, s) for c, r, s in ranked
                        if r.p_value < threshold and r.explained_fraction >= min_explained
-                       and c.plausible(r.parameters)]
+                       and (c.plausible(r.parameters) or c.added_as_states)]
         log.info("diagnosis iteration", extra={
             "iteration": it, "candidates": len(results),
             "significant": [c.name for c, _, _ in significant]})
@@ -622,6 +642,13 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                                    "uncertainty": dict(res.uncertainty),
                                    "p_value": res.p_value, "negligible": cand.negligible,
                                    "beyond_negligible_p": beyond})
+                pchain.run(config, changed=cand.name)
+                continue
+            own = in_model_values(cand, new_run)
+            if own is not None and not cand.plausible(own):
+                rejected.append({"effect": cand.name, "parameters": own,
+                                 "p_value": res.p_value, "range": cand.range_text(),
+                                 "estimate": "the model's own estimate with the effect in it"})
                 pchain.run(config, changed=cand.name)
                 continue
             # A value added is the refined estimate, so one at the edge of its range is not
@@ -699,14 +726,16 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
     left = unexplained(run, air_response=air)
     for r in rejected:
         stream = ", ".join(next(c.streams for c in catalogue if c.name == r["effect"]))
+        where = (f"{r['estimate']} is outside the plausible range" if r.get("estimate")
+                 else "its estimate runs to the edge of the plausible range")
         left.append({"stream": stream,
                      "description": f"significant for {r['effect']} (p = {r['p_value']:.2g}) "
-                                    f"but its estimate runs to the edge of the plausible "
-                                    f"range {r['parameters']}: {r['range']}",
+                                    f"but {where} {r['parameters']}: {r['range']}",
                      "where": "whole record",
                      "note": "structure that no catalogued effect explains"})
+    said = {r["effect"] for r in rejected}
     for row in (tested_log[-1] if tested_log else []):
-        if row["p_value"] < alpha and not row["plausible"]:
+        if row["p_value"] < alpha and not row["plausible"] and row["effect"] not in said:
             left.append({"stream": ", ".join(next(c.streams for c in catalogue
                                                    if c.name == row["effect"])),
                          "description": f"correlates with the signature of {row['effect']} "
