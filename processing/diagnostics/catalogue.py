@@ -23,7 +23,7 @@ the estimated value itself). The simulator's model of each effect is in
 | probe_beta_offset | lateral wind ~ TAS, sign with heading | calibration offset |
 | adp_time_offset | probe accel. ~ df/dt against the IMU's; wind ~ d(att.)/dt | known offset |
 | housing_lag | temperature ~ dT/dt on calibration legs (Eqs. 59-69) | lag correction, fitted |
-| recovery_factor | static temperature ~ V^2 at constant altitude | recovery value |
+| recovery_factor | static temperature ~ V^2 at constant altitude | recovery (fit, Eqs. 70-78) |
 | logger_drift | clock-envelope curvature | reported from ingest |
 """
 

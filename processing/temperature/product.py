@@ -447,7 +447,8 @@ def recovery_calibration(state, options: TemperatureOptions | None = None) -> di
     segments = find_calibration_segments(rec.t, rec.level_alt, rec.tas_cal,
                                          options.alt_tolerance_m, options.min_speed_change_ms,
                                          options.segment_settle_s)
-    profiles = find_profile_segments(rec.t, rec.level_alt) if segments else None
+    profiles = (find_profile_segments(rec.t, rec.level_alt)
+                if segments and options.housing_fit_profiles else None)
     fit = fit_housing_lag(rec.t, rec.therm_c, rec.tas_cal, rec.cp, segments,
                           state.config.temperature.lambda_s, options.method, True,
                           rec.recovery, options.cutoff_hz, options.order, options.max_gap_s,
