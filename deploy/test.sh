@@ -13,4 +13,6 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
 fi
 # PostgreSQL, Redis and RabbitMQ for the service tests: started here when they are down.
 bash deploy/services.sh
-exec .venv/bin/python -m pytest -q "$@"
+# One pytest worker per core (PYTEST_WORKERS overrides; 0 runs in this process): the suite's
+# simulated flights and service tests are independent (own databases, queues and ports).
+exec .venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-auto}" "$@"

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 from numba import njit
-from scipy import signal
+from scipy import interpolate, signal
 
 from processing import frames, stage_health
 from processing.inertial_samples import inertial_stream
@@ -103,6 +103,11 @@ class FlexOptions:
     gamma_sigma0_rad_m: float = 0.05  # a third of the reference value (0.16 rad/m)
     gamma_rw_rad_m_sqrt_s: float = 1e-5
     wdot_smoothing: int = 1  # Savitzky-Golay window (samples, odd) on w'; 1 = none
+    #: IMU force and rates over each probe window from their running integrals
+    #: (``WindowIntegral``): exact, as the probe residual streams need. The filter keeps
+    #: the interpolated means (False), whose smoothing it prefers to the exact w' noise:
+    #: short flight, seed 475, displacement error 4.9 mm RMS against 8.4 mm exact.
+    integral_means: bool = False
     match_noise: bool = True  # second pass with accel noise matched to the innovations
     accel_sigma_floor_ms2: float = 0.01
     nominal_rate_hz: float = 40.0
@@ -310,10 +315,12 @@ def _rate_at(ts: np.ndarray, ws: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def window_rates(ts: np.ndarray, ws: np.ndarray, t: np.ndarray, period: float,
                  smoothing: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Mean rate and mean angular acceleration over each window (t - period, t].
+    """Mean rate and mean angular acceleration over each window (t - period, t], from
+    instantaneous rates ``ws`` at ``ts`` (rad/s) joined by straight lines.
 
-    ``ws`` are instantaneous rates at ``ts`` (rad/s); the window mean of w' is exactly
-    (w(t) - w(t - period)) / period, the smoothing differentiator of section 5.
+    The window mean of w' is exactly (w(t) - w(t - period)) / period, the smoothing
+    differentiator of section 5; the straight lines and the mean of the two ends smooth
+    the rate once more (``integral_window_rates`` does not).
     """
     w_end = _rate_at(ts, ws, t)
     w_start = _rate_at(ts, ws, t - period)
@@ -321,6 +328,90 @@ def window_rates(ts: np.ndarray, ws: np.ndarray, t: np.ndarray, period: float,
     if smoothing > 1 and t.size > smoothing:
         wd = signal.savgol_filter(wd, smoothing, 2, axis=0)
     return 0.5 * (w_end + w_start), wd
+
+
+class WindowIntegral:
+    """The running integral of a window-averaged signal, as a cubic spline in time.
+
+    Sample k is the mean over (t_k-1, t_k] (an averaging sensor, or the navigation's
+    interval means): the integral at t_k is the sum of the means times their windows,
+    exact at every sample instant whatever the signal's frequency. A window mean at any
+    other instant is then a difference of the spline, accurate to the fourth power of the
+    sample interval, where interpolating the means themselves smooths the signal a second
+    time: 0.6-1.2 % of the angular acceleration lost at 0.1-2 Hz, 10 % at 2-8 Hz.
+    Times are taken from a whole second near the start, as GPS seconds near 1.3e9 carry
+    only 0.24 us.
+    """
+
+    def __init__(self, t_end: np.ndarray, means: np.ndarray):
+        t_end = np.asarray(t_end, float)
+        self.t0 = float(np.floor(t_end[0]))
+        tr = t_end - self.t0
+        steps = np.diff(tr)[:, None] * np.asarray(means, float)[1:]
+        cum = np.vstack([np.zeros((1, steps.shape[1])), np.cumsum(steps, axis=0)])
+        self.spline = interpolate.CubicSpline(tr, cum, axis=0)
+        self.rate = self.spline.derivative()
+
+    @classmethod
+    def of_samples(cls, ts: np.ndarray, values: np.ndarray) -> WindowIntegral:
+        """From instantaneous samples (a smooth signal through them, integrated)."""
+        out = cls.__new__(cls)
+        out.t0 = float(np.floor(ts[0]))
+        out.rate = interpolate.CubicSpline(np.asarray(ts, float) - out.t0, values, axis=0)
+        out.spline = out.rate.antiderivative()
+        return out
+
+    def mean(self, t: np.ndarray, period: float) -> np.ndarray:
+        """Mean over (t - period, t]."""
+        tr = np.asarray(t, float) - self.t0
+        return (self.spline(tr) - self.spline(tr - period)) / period
+
+    def mean_derivative(self, t: np.ndarray, period: float) -> np.ndarray:
+        """Mean of the signal's derivative over (t - period, t]: the difference of the
+        spline's slopes at the window's ends. Exact, so it carries the samples' noise at
+        twice the power of interpolated means."""
+        tr = np.asarray(t, float) - self.t0
+        return (self.rate(tr) - self.rate(tr - period)) / period
+
+
+def navigation_interval_means(nav: pd.DataFrame) -> np.ndarray:
+    """The navigation's body-rate interval means (rad/s), recovered from its sample rates.
+
+    ``filter1.sample_rates`` writes w(t_k) = (m_k + m_k+1) / 2 and w'(t_k) = (m_k+1 - m_k)
+    / span_k, so m_k = w(t_k) - w'(t_k) span_k / 2, and the last sample is its own mean.
+    """
+    t = nav["gps_time_s"].to_numpy(float)
+    w = nav[["p_rads", "q_rads", "r_rads"]].to_numpy(float)
+    wd = nav[["wdot_x_rads2", "wdot_y_rads2", "wdot_z_rads2"]].to_numpy(float)
+    span = np.empty(t.size)
+    span[1:-1] = 0.5 * (t[2:] - t[:-2])
+    span[0] = t[1] - t[0]
+    m = w - 0.5 * span[:, None] * wd
+    m[-1] = w[-1]
+    return m
+
+
+def integral_window_rates(rates: WindowIntegral, t: np.ndarray, period: float,
+                          smoothing: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Mean rate and mean angular acceleration over each window (t - period, t] from the
+    rate's running integral (``WindowIntegral``): neither smoothed by interpolation."""
+    wd = rates.mean_derivative(t, period)
+    if smoothing > 1 and t.size > smoothing:
+        wd = signal.savgol_filter(wd, smoothing, 2, axis=0)
+    return rates.mean(t, period), wd
+
+
+def _filled(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``x`` with its non-finite samples interpolated in time (a running integral would
+    carry one NaN to the end of the flight)."""
+    bad = ~np.isfinite(x)
+    if not bad.any():
+        return x
+    x = np.array(x, float)
+    for j in range(x.shape[1]):
+        b = bad[:, j]
+        x[b, j] = np.interp(t[b], t[~b], x[~b, j]) if (~b).any() else 0.0
+    return x
 
 
 def _sample_times(stream: pd.DataFrame) -> np.ndarray:
@@ -360,10 +451,10 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
         tn = nav["gps_time_s"].to_numpy(float)
         fi = fi - np.column_stack([np.interp(ti, tn, nav[f"accel_bias_{a}_ms2"]) for a in "xyz"])
     # Both triads' samples stand for means over the 25 ms before their stamps (as given, or
-    # made so by processing.inertial_samples): interpolating the IMU means to the probe
-    # stamps compares like with like.
-    f1 = _rate_at(ti, fi, t)
-    if nav is not None and all(c in nav for c in ("p_rads", "q_rads", "r_rads")):
+    # made so by processing.inertial_samples): the IMU's means over each probe window
+    # compare like with like.
+    has_nav_rates = nav is not None and all(c in nav for c in ("p_rads", "q_rads", "r_rads"))
+    if has_nav_rates:
         ts = nav["gps_time_s"].to_numpy(float)
         ws = nav[["p_rads", "q_rads", "r_rads"]].to_numpy(float)
         source = "navigation w_nb"
@@ -372,7 +463,19 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
         ts = ti - 0.5 * ACCEL_PERIOD_S
         ws = np.radians(imu[["p_dps", "q_dps", "r_dps"]].to_numpy(float))
         source = "imu gyros"
-    w, wd = window_rates(ts, ws, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
+    if opts.integral_means:
+        f1 = WindowIntegral(ti, _filled(ti, fi)).mean(t, ACCEL_PERIOD_S)
+        if not has_nav_rates:
+            rates = WindowIntegral(ti, _filled(ti, ws))
+        elif all(f"wdot_{a}_rads2" in nav for a in "xyz"):
+            rates = WindowIntegral(ts, _filled(ts, navigation_interval_means(nav)))
+        else:  # instantaneous rates (a navigation made elsewhere)
+            rates = WindowIntegral.of_samples(ts, _filled(ts, ws))
+        w, wd = integral_window_rates(rates, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
+        source += ", window integrals"
+    else:
+        f1 = _rate_at(ti, fi, t)
+        w, wd = window_rates(ts, ws, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
     ok &= (t >= ti[0]) & (t <= ti[-1]) & (t - ACCEL_PERIOD_S >= ts[0]) & (t <= ts[-1])
     airborne = _airborne(state, t)
     # On the ground the wheels, not the lift, carry the weight: the wing's load is not the
@@ -653,7 +756,8 @@ def flex_report(table, innov, xs, sd, inp: FlexInputs, opts: FlexOptions,
         "options": {"virtual_sigma_m": opts.virtual_sigma_m,
                     "load_factor_model": opts.load_factor_model,
                     "accel_sigma_ms2": list(opts.accel_sigma_ms2),
-                    "wdot_smoothing": opts.wdot_smoothing},
+                    "wdot_smoothing": opts.wdot_smoothing,
+                    "integral_means": opts.integral_means, "rate_source": inp.rate_source},
     }
 
 

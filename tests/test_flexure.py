@@ -344,3 +344,88 @@ def test_bent_probe_prediction_is_the_filters_own_eq50():
         x[:4] = states[k]
         want = measurement(x, inp.f1[k], inp.w[k], inp.wd[k], inp.r, inp.nv, inp.v0, h)
         np.testing.assert_allclose(got[k], want, atol=1e-12)
+
+
+def test_window_integrals_give_the_imu_means_over_the_probes_windows():
+    """A 1.5 Hz yaw oscillation seen by 40 Hz window-averaging gyros, asked for over probe
+    windows offset by a third of a sample: the running integral gives the window means of
+    the rate and of its derivative to 1e-4, where interpolated means lose 1.5 % of w'.
+    Both through the navigation's sample rates (``filter1.sample_rates``) and back."""
+    from processing.flexure import (
+        WindowIntegral,
+        integral_window_rates,
+        navigation_interval_means,
+        window_rates,
+    )
+    from processing.navigation.filter1 import sample_rates
+
+    f_hz, amp, period = 1.5, 0.2, 0.025
+    om = 2 * np.pi * f_hz
+    t_end = 1.3e9 + np.arange(2000) * period  # GPS seconds: the integral keeps its precision
+
+    def rate_mean(t1, width):  # exact mean of amp sin(om t) over (t1 - width, t1]
+        rel = t1 - 1.3e9
+        return amp * (np.cos(om * (rel - width)) - np.cos(om * rel)) / (om * width)
+
+    def accel_mean(t1, width):
+        rel = t1 - 1.3e9
+        return amp * (np.sin(om * rel) - np.sin(om * (rel - width))) / width
+
+    means = rate_mean(t_end, period)[:, None]
+    t_probe = t_end[100:-100] + period / 3
+    want_w, want_wd = rate_mean(t_probe, period), accel_mean(t_probe, period)
+    w, wd = integral_window_rates(WindowIntegral(t_end, means), t_probe, period)
+    assert np.max(np.abs(w[:, 0] - want_w)) < 1e-4 * amp
+    assert np.max(np.abs(wd[:, 0] - want_wd)) < 1e-4 * amp * om
+    nav = pd.DataFrame({"gps_time_s": t_end})
+    w_s, wd_s = sample_rates(t_end, np.repeat(means, 3, axis=1))
+    for j, a in enumerate("xyz"):
+        nav["pqr"[j] + "_rads"], nav[f"wdot_{a}_rads2"] = w_s[:, j], wd_s[:, j]
+    assert np.allclose(navigation_interval_means(nav)[:-1, 0], means[:-1, 0], atol=1e-12)
+    _, wd_old = window_rates(t_end, w_s, t_probe, period)
+    gain = np.dot(wd_old[:, 0], want_wd) / np.dot(want_wd, want_wd)
+    assert gain < 0.99, gain  # interpolated means lose 1.5 % of w' at 1.5 Hz
+
+
+def test_the_probe_kinematics_agree_with_the_simulator_to_a_centimetre(tmp_path):
+    """The probe triad replaced by the simulator's true specific force and the bending by
+    the truth's, what is left of the residual is the chain's own IMU force and rates at
+    the probe (short flight, nominal, seed 475, 0.1-2 Hz as in the probe_rigid stream).
+    Read as a fore-aft probe position it must be under 1 cm: the navigation's rates are
+    good to 0.2 mrad/s, which leaves a few millimetres. Interpolated IMU means read -3.5 cm
+    (they lose about 1 % of the angular acceleration, at 2.6 m aft of the IMU)."""
+    from processing.diagnostics.streams import PROBE_RIGID_BAND_HZ, _band_limited
+    from processing.pipeline import run_flight
+
+    s = simulate("short", 475, tmp_path, {})
+    fid = s["flights"][0]["flight_id"]
+    state = FlightState(ingest(tmp_path / "drive").flights[0],
+                        load_aircraft(tmp_path / "aircraft.toml"))
+    run_flight(state)
+    tr = pd.read_parquet(tmp_path / "truth" / fid / "trajectory.parquet")
+    at = pd.read_parquet(tmp_path / "truth" / fid / "adp_accel.parquet")
+
+    def reading(integral: bool) -> float:
+        inp = flex_inputs(state, FlexOptions(integral_means=integral))
+        ts = at["sample_gps_time_s"].to_numpy()
+        z = np.column_stack([np.interp(inp.t, ts, at[f"true_a{c}_ms2"]) for c in "xyz"])
+        roll = np.interp(inp.t, ts, at["probe_roll_rad"])
+        d, d1, d2 = (np.interp(inp.t, tr["gps_time_s"], tr[c])
+                     for c in ("flex_d_m", "flex_ddot_ms", "flex_dddot_ms2"))
+
+        def predicted(r):
+            rr = r[None, :] + d[:, None] * inp.nv[None, :]
+            u = (inp.f1 + d2[:, None] * inp.nv + 2.0 * d1[:, None] * np.cross(inp.w, inp.nv)
+                 + np.cross(inp.wd, rr) + np.cross(inp.w, np.cross(inp.w, rr)))
+            return frames.mat_vec(frames.roll_matrix(roll), u)
+
+        ok = inp.ok
+        dx = np.array([0.1, 0.0, 0.0])
+        res, _ = _band_limited((z - predicted(inp.r))[ok][:, :2], inp.t[ok],
+                               PROBE_RIGID_BAND_HZ, 80)
+        sig, _ = _band_limited(((predicted(inp.r + dx) - predicted(inp.r)) / 0.1)[ok][:, :2],
+                               inp.t[ok], PROBE_RIGID_BAND_HZ, 80)
+        return float(np.sum(sig * res) / np.sum(sig * sig))
+
+    assert abs(reading(True)) < 0.01
+    assert reading(False) < -0.02

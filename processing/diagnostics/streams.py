@@ -7,8 +7,9 @@
 * ``carrier_phase`` — filter 2's double-difference innovations (cycles) with predicted std.
 * ``probe_accel`` — the flexure filter's accelerometer innovations (m/s^2).
 * ``probe_rigid`` — the probe accelerometers' x and y minus a rigid wing's prediction from
-  the IMU (m/s^2; ``BENT_PROBE_RIGID``: on the wing as the flexure product bends it): the
-  probe's timing and lever arm, free of the air's turbulence.
+  the IMU (m/s^2; ``BENT_PROBE_RIGID``: on the wing as the flexure product bends it), in
+  0.1-2 Hz and less its part along the load factor: the probe's timing and lever arm, free
+  of the air's turbulence and of the triad's and the tip's roll.
 * ``wind`` — the wind's departure from a smooth wind (1 Hz block means of the 20 Hz wind
   minus a least-squares spline in time with knots every ``WIND_KNOT_S``): what the probe,
   its lever arm and its timing get wrong shows up there (a flow-angle offset moves with
@@ -129,27 +130,31 @@ def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
                           [c[-1] for c in cols], manoeuvre_context(nav, t), rate_hz=40.0)
 
 
-def rigid_probe_residual(state, bent: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
-    """Times (s, at the sampling instant) and probe accelerometers minus what a rigid
-    wing's probe would sense (Eq. 50, d = 0; m/s^2), or None without both triads.
+def rigid_probe_residual(state, bent: bool = False
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Times (s, at the sampling instant), probe accelerometers minus what a rigid wing's
+    probe would sense (Eq. 50, d = 0; m/s^2), and the load factor less one (g), or None
+    without both triads.
+
+    The IMU's force and rates are its exact means over each probe window
+    (``FlexOptions.integral_means``): interpolated means lose 0.6-1.2 % of the angular
+    acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU read as a
+    probe 4 cm further forward (short flight, seed 475, nominal simulator: -0.082 m with
+    the declared position right, -0.049 with exact means).
 
     ``bent``: minus what the probe senses on the wing as the flexure product bends it
     (``flexure.bent_probe_accel``) where wing flexure is modelled and the product exists.
-    The bending's own x and y terms (the tip's roll turning the load factor into y, the
-    turning of the bent position) otherwise stay in the residual, coloured and following the
-    aircraft's motion, where a fore-aft probe error takes up part of them: -0.19 m asked for
-    on a clean flight (mismatch seed 475) whose probe was declared 2 cm from the truth.
     """
     from processing.flexure import FlexOptions, bent_probe_accel, flex_inputs, rigid_probe_accel
 
     if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
         return None
-    inp = flex_inputs(state, FlexOptions())
+    inp = flex_inputs(state, FlexOptions(integral_means=True))
     flex = state.products.get("flex") if bent and state.config.models("wing_flex") else None
     pred = bent_probe_accel(inp, flex) if flex is not None else rigid_probe_accel(inp, inp.r,
                                                                                  inp.v0)
     r = inp.z - pred
-    return inp.t[inp.ok], r[inp.ok]
+    return inp.t[inp.ok], r[inp.ok], inp.dn[inp.ok]
 
 
 def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
@@ -166,12 +171,15 @@ def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
     ``probe_accel`` (x, y, z) it is the stream the flexure candidate is tested in when the
     model has no flexure; as ``probe_rigid`` (x, y: the bending lives in z) it carries the
     probe's timing and lever arm whatever the flexure model, in ``band_hz`` (zero-phase
-    band-pass, then one sample per 0.1 s): above the band the two triads' noise dominates,
-    and its derivative would inflate the sensitivity of a time shift.
+    band-pass, then one sample per 0.1 s; above the band the two triads' noise dominates,
+    and its derivative would inflate the sensitivity of a time shift) and less its part
+    along the load factor (``_without_load_factor``).
     """
+    from processing.flexure import G0_MS2
+
     if residual is None:
         return None
-    t, r = residual
+    t, r, load = residual
     n = 80  # 2 s at 40 Hz
     if t.size <= 2 * n:
         return None
@@ -181,13 +189,34 @@ def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
                                   for j in range(r.shape[1])])
         r, t = (r - smooth)[n:-n], t[n:-n] + adp_stamp_shift_s(state.config)
     else:
-        r, t = _band_limited(r, t + adp_stamp_shift_s(state.config), band_hz, n)
+        shifted = t + adp_stamp_shift_s(state.config)
+        r, t_b = _band_limited(r, shifted, band_hz, n)
+        r = _without_load_factor(r, _band_limited(G0_MS2 * load[:, None], shifted, band_hz,
+                                                  n)[0][:, 0])
+        t = t_b
     if std is None:
         std = np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-3)
     context = manoeuvre_context(state.products.get("navigation"), t) if band_hz else None
     return ResidualStream(name, t, r, np.broadcast_to(std, r.shape).copy(),
                           list(components), context, rate_hz=40.0 if band_hz is None else 10.0,
                           meta={"std": np.asarray(std).tolist()})
+
+
+def _without_load_factor(r: np.ndarray, load_ms2: np.ndarray) -> np.ndarray:
+    """``r`` less its least-squares part along the load factor (each component alone).
+
+    The probe triad's roll or pitch against its declaration and the tip's roll as the wing
+    bends turn the load factor into x and y; the bending filter estimates both, and
+    neither is the probe's timing or position. Left in, they read as a fore-aft position:
+    short flight, seed 475, -0.049 m on the nominal simulator with the probe declared right
+    (-0.003 without), -0.082 m on its mismatch variant (-0.018), where the probe's
+    positions are declared 2-4 cm off and its roll 0.4 deg off. The probe's position and
+    timing signatures are orthogonal to it (their information is kept whole there).
+    """
+    ll = float(np.dot(load_ms2, load_ms2))
+    if ll <= 0.0:
+        return r
+    return r - np.outer(load_ms2, load_ms2 @ r / ll)
 
 
 def _band_limited(r: np.ndarray, t_stamp: np.ndarray, band_hz, edge: int):
