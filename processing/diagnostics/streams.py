@@ -35,12 +35,10 @@ WIND_KNOT_S = 300.0
 WIND_BLOCK_S = 1.0
 #: Band of the probe_rigid stream (Hz): the aircraft's own motion, below the wing's mode.
 PROBE_RIGID_BAND_HZ = (0.1, 2.0)
-#: probe_rigid less the flexure product's bending where flexure is modelled. Off: with
-#: the bending removed the stream's fore-aft sensitivity is 2.5 times sharper and shows a
-#: -0.13 to -0.15 m probe position on clean mismatch flights whose probe was declared
-#: within 3 cm (seeds 427, 428, 475 of 400-438: two of them added), an inconsistency of the
-#: probe's kinematics or timing between simulator and chain that is not yet traced; the
-#: rigid-wing residual spreads it into the bending's noise (one of 100 added, 475).
+#: probe_rigid less the flexure product's bending where flexure is modelled. Off: the
+#: product's bending error reads as a fore-aft probe position (short flight, seed 475, the
+#: probe declared right: -0.059 m nominal, -0.066 m mismatch, where the rigid-wing stream
+#: less its load-factor part reads +0.004 and -0.010; docs/diagnostics.md).
 BENT_PROBE_RIGID = False
 
 
@@ -140,7 +138,7 @@ def rigid_probe_residual(state, bent: bool = False
     (``FlexOptions.integral_means``): interpolated means lose 0.6-1.2 % of the angular
     acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU read as a
     probe 4 cm further forward (short flight, seed 475, nominal simulator: -0.082 m with
-    the declared position right, -0.049 with exact means).
+    the declared position right, -0.043 with exact means).
 
     ``bent``: minus what the probe senses on the wing as the flexure product bends it
     (``flexure.bent_probe_accel``) where wing flexure is modelled and the product exists.
@@ -208,8 +206,8 @@ def _without_load_factor(r: np.ndarray, load_ms2: np.ndarray) -> np.ndarray:
     The probe triad's roll or pitch against its declaration and the tip's roll as the wing
     bends turn the load factor into x and y; the bending filter estimates both, and
     neither is the probe's timing or position. Left in, they read as a fore-aft position:
-    short flight, seed 475, -0.049 m on the nominal simulator with the probe declared right
-    (-0.003 without), -0.082 m on its mismatch variant (-0.018), where the probe's
+    short flight, seed 475, -0.043 m on the nominal simulator with the probe declared right
+    (+0.004 without), -0.074 m on its mismatch variant (-0.010), where the probe's
     positions are declared 2-4 cm off and its roll 0.4 deg off. The probe's position and
     timing signatures are orthogonal to it (their information is kept whole there).
     """
