@@ -175,6 +175,44 @@ def cross_axis_matrix(angles_rad) -> np.ndarray:
     return np.array([[0.0, a[0], -a[1]], [-a[2], 0.0, a[3]], [a[4], -a[5], 0.0]])
 
 
+def cross_axis_angles(m: np.ndarray) -> np.ndarray:
+    """The six angles (rad) of a cross-axis matrix's off-diagonal (the inverse of
+    :func:`cross_axis_matrix`)."""
+    m = np.asarray(m, dtype=float)
+    return np.array([m[0, 1], -m[0, 2], -m[1, 0], m[1, 2], m[2, 0], -m[2, 1]])
+
+
+def cross_axis_in_rotated_frame(angles_rad, delta_rad) -> np.ndarray:
+    """A triad's six cross-axis angles relative to a body frame turned by the small rotation
+    ``delta`` (rad; a vector's coordinates there are ``x - delta x x``).
+
+    The triad reads ``(I + M) x = (I + M + [delta x]) x'``, so each pair of angles that a
+    rotation moves together (phi2/phi3 about x, theta1/theta3 about y, psi1/psi2 about z)
+    moves by that component of ``-delta``.
+    """
+    return cross_axis_angles(cross_axis_matrix(angles_rad) + skew(np.asarray(delta_rad, float)))
+
+
+def imu_reference_rotation(baseline_true_m, baseline_declared_m, accel_angles_rad) -> np.ndarray:
+    """The rotation (rad) from a true body frame to the one filter 1 estimates the IMU in.
+
+    The carrier-phase attitude puts the *declared* antenna baseline where the true one
+    points, which turns the frame about the two axes across the baseline by the declared
+    positions' error (1 cm across an 18 m baseline: 0.56 mrad). About the baseline itself
+    (pitch, for wing-tip antennas) the accelerometer triad is the reference: its rotation
+    part about that axis is zero in filter 1's frame (see docs/frames.md, "The pitch
+    reference"). Cross-axis angles compare with a truth only in the same frame.
+    """
+    bt = np.asarray(baseline_true_m, float)
+    bd = np.asarray(baseline_declared_m, float)
+    u = bt / np.linalg.norm(bt)
+    across = np.cross(bd - bt, bt) / float(np.dot(bt, bt))
+    across -= u * float(np.dot(across, u))
+    m = cross_axis_matrix(accel_angles_rad)
+    w = 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    return across - u * float(np.dot(w, u))
+
+
 def wrap_pi(angle):
     """Wrap angles (rad) into [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

@@ -414,3 +414,44 @@ def test_navigation_stage_products(short, monkeypatch):
     assert rep["filter2"] == "skipped in test"
     err = _errors(nav, short.truth)
     assert err["vh"] < 0.03
+
+
+def test_the_colour_factor_reads_the_long_run_variance_of_the_innovations():
+    """White normalised innovations give a factor near 1; AR(1) ones with rho = 0.8 per
+    0.2 s epoch widen a mean's variance by (1 + rho) / (1 - rho) = 9, a factor of 3.
+    Tolerance: 6000 epochs in 10 s blocks read the ratio to about 12 %."""
+    rng = np.random.default_rng(5)
+    n = 6000
+    t = np.arange(n) * 0.2
+
+    def table(z):
+        d = {"gps_time_s": t, "used": np.ones(n, bool)}
+        for ax in "ned":
+            d[f"innovation_{ax}_ms"], d[f"predicted_std_{ax}_ms"] = 0.05 * z, np.full(n, 0.05)
+        return pd.DataFrame(d)
+
+    white = rng.standard_normal(n)
+    assert 0.9 < filter1.innovation_colour_factor(table(white)) < 1.15
+    ar = np.zeros(n)
+    for k in range(1, n):
+        ar[k] = 0.8 * ar[k - 1] + rng.standard_normal()
+    assert abs(filter1.innovation_colour_factor(table(ar)) - 3.0) < 0.4
+
+
+def test_cross_axis_angles_are_compared_in_the_frame_the_filter_estimates_them_in():
+    """Antennas declared 1 cm off across an 18 m baseline turn the filter's frame by 0.56
+    mrad about x and z; the accelerometer triad's rotation about the baseline (y) is its
+    pitch reference. In that frame the accelerometers' rotation about y vanishes, and a
+    gyro triad aligned with the true body shows the frame's rotation in its pairs."""
+    true_base = np.array([0.0, 18.0, 0.0])
+    declared = true_base + np.array([0.01, 0.0, -0.01])
+    accel = np.array([0.5, 2.0, 0.1, -0.3, 1.0, 0.2]) * 1e-3  # theta1, theta3: 1.5 about y
+    delta = frames.imu_reference_rotation(true_base, declared, accel)
+    assert np.allclose(delta, [0.01 / 18, 1.5e-3, 0.01 / 18])
+    a = frames.cross_axis_in_rotated_frame(accel, delta)
+    m = frames.cross_axis_matrix(a)
+    assert abs(m[0, 2] - m[2, 0]) < 1e-12  # no rotation about y left
+    g = frames.cross_axis_in_rotated_frame(np.zeros(6), delta)
+    # pairs (psi1, psi2), (theta1, theta3), (phi2, phi3) each move by -delta about z, y, x
+    assert np.allclose(g, -np.array([delta[2], delta[1], delta[2], delta[0], delta[1],
+                                     delta[0]]))

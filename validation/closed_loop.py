@@ -51,6 +51,7 @@ import pandas as pd
 import tomli_w
 from scipy.stats import binomtest
 
+from processing import frames
 from processing.config import load_aircraft
 from processing.diagnostics.run import diagnose, diagnose_flight
 from processing.ingest.flights import ingest
@@ -108,9 +109,29 @@ def _truth_vector(effect: str, truth_dir: Path) -> np.ndarray | None:
     if effect == "housing_lag":
         return np.array([par["lambda_e"]])
     if effect in ("accel_cross_axis", "gyro_cross_axis"):
-        m = {(i, j): par[f"{effect}_{i}{j}"] for i in range(3) for j in range(3)}
-        return 1e3 * np.array([m[0, 1], -m[0, 2], -m[1, 0], m[1, 2], m[2, 0], -m[2, 1]])
+        return 1e3 * cross_axis_in_filter_frame(effect, par, truth_dir.parent.parent
+                                                / "aircraft.toml")
     return None
+
+
+def cross_axis_in_filter_frame(effect: str, par: pd.Series, aircraft: Path) -> np.ndarray:
+    """A triad's true cross-axis angles (rad) in the frame filter 1 estimates them in
+    (``frames.imu_reference_rotation``: the declared antenna baseline and the accelerometers'
+    pitch), from the simulator's truth and the declared configuration the loop ran with.
+    In the simulator's body frame instead, the mismatch variants' centimetres of antenna
+    declaration error and the triads' random rotation about y read as millimetres of
+    cross-axis error: calibration flight, seed 100, 4 mrad on both triads, all twelve
+    estimates off by -0.7 to -2.6 mrad with a std of 0.1-0.6."""
+    def angles(name):
+        return frames.cross_axis_angles([[par[f"{name}_{i}{j}"] for j in range(3)]
+                                         for i in range(3)])
+
+    true_base = np.array([par[f"gps2_pos_{a}"] - par[f"gps1_pos_{a}"] for a in "xyz"])
+    declared = load_aircraft(aircraft) if aircraft.exists() else None
+    decl_base = np.asarray(declared.gps2_m) - np.asarray(declared.gps1_m) if declared \
+        else true_base
+    delta = frames.imu_reference_rotation(true_base, decl_base, angles("accel_cross_axis"))
+    return frames.cross_axis_in_rotated_frame(angles(effect), delta)
 
 
 def state_std_rms(iteration: dict | None) -> float | None:

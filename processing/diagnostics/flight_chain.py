@@ -248,8 +248,10 @@ def default_stage_functions() -> dict:
 
 def estimates(state: FlightState) -> dict:
     """What the model itself estimated for effects it carries as states or fits (the
-    sensor errors' standard deviations under ``<effect>_std`` and, from the smoother, how
-    far their track moves over the flight under ``<effect>_spread``, in the same units)."""
+    sensor errors' standard deviations under ``<effect>_std``, the factor that widened the
+    filter's own for the GPS velocity errors' colour under ``<effect>_std_factor`` and,
+    from the smoother, how far their track moves over the flight under
+    ``<effect>_spread``, in the same units)."""
     nav = state.report.get("navigation", {})
     temp = state.report.get("temperature", {})
     out = {}
@@ -262,6 +264,8 @@ def estimates(state: FlightState) -> dict:
             std = nav.get(f"smoothed_{k}_std_{unit}", nav.get(f"{k}_std_{unit}"))
             if std is not None:
                 out[f"{k}_std"] = std
+                out[f"{k}_std_factor"] = nav.get("smoothed_std_colour_factor",
+                                                 nav.get("std_colour_factor", 1.0))
             if f"smoothed_{k}_spread_{unit}" in nav:
                 out[f"{k}_spread"] = nav[f"smoothed_{k}_spread_{unit}"]
     if temp.get("estimate"):

@@ -696,8 +696,11 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
             "before": before,
             "after": summarise(run),
             "in_model_estimate": run.extra.get("estimates", {}).get(cand.name),
-            # the filter's own standard deviation of it (sensor errors carried as states)
+            # its standard deviation (sensor errors carried as states): the filter's own
+            # widened by the GPS velocity errors' colour, by this factor
             "in_model_uncertainty": run.extra.get("estimates", {}).get(f"{cand.name}_std"),
+            "in_model_std_factor": run.extra.get("estimates", {}).get(
+                f"{cand.name}_std_factor"),
             # how far the smoothed track moves over the flight (a drifting bias)
             "in_model_spread": run.extra.get("estimates", {}).get(f"{cand.name}_spread"),
             "state_confounding": (cand.state_confounding(config, run_before)

@@ -159,6 +159,10 @@ def in_model_text(it: dict) -> str:
     pairs = ", ".join(f"{v:+.2f}" + (f" &plusmn; {s:.2f}" if std is not None else "")
                       for v, s in zip(est, std or [None] * len(est), strict=True))
     text = f"; the filter estimates {pairs} {STATE_UNITS[it['effect']]}"
+    factor = it.get("in_model_std_factor")
+    if std is not None and factor is not None and factor > 1.05:
+        text += (f" (std {factor:.1f} times the filter's own: its GPS velocity innovations "
+                 "are coloured)")
     spread = it.get("in_model_spread")
     if isinstance(spread, list):
         text += (" (flight mean of the smoothed track, which moves by "

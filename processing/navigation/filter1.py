@@ -1560,12 +1560,49 @@ def _report(opts, al, e, innov, epochs, n_fix, inputs) -> dict:
         "nis_dof": int(np.median(inn["nis_dof"])) if len(inn) else None,
         "inputs": inputs.report,
     }
-    rep.update(sensor_model_summary(epochs))
+    rep.update(sensor_model_summary(epochs, std_factor=innovation_colour_factor(innov)))
     return rep
 
 
-def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "", over_flight: bool = False
-                         ) -> dict:
+#: block (s) of the batch means that read the innovations' colour: past the correlation
+#: time of GPS velocity noise (a second or so) and short of a flight's manoeuvres
+COLOUR_BLOCK_S = 10.0
+
+
+def innovation_colour_factor(innov: pd.DataFrame, block_s: float = COLOUR_BLOCK_S) -> float:
+    """How much wider than the filter's own the sensor-error states' std is: the square
+    root of the long-run variance of the normalised GPS velocity innovations over their
+    variance (batch means over ``block_s``; the largest of N, E, D, and at least 1).
+
+    The filter takes the GPS velocity errors as white; a coloured error informs the
+    states less than it says, in this ratio. Calibration flight, seed 100, both triads'
+    cross-axis angles as states: 1.1 on the simulator's white noise; 1.6 on its mismatch
+    variant, whose errors in units of the filter's std had an RMS of 2.2-3.0.
+    """
+    if not len(innov) or "used" not in innov:
+        return 1.0
+    inn = innov[innov["used"].to_numpy(bool)]
+    t = inn["gps_time_s"].to_numpy(float)
+    if t.size < 20:
+        return 1.0
+    b = max(int(round(block_s / float(np.median(np.diff(t))))), 1)
+    m = t.size // b
+    if m < 10:
+        return 1.0
+    ratios = [1.0]
+    for ax in "ned":
+        z = (inn[f"innovation_{ax}_ms"] / inn[f"predicted_std_{ax}_ms"]).to_numpy(float)
+        z = z[np.isfinite(z)]
+        m = z.size // b
+        if m < 10 or np.var(z) <= 0.0:
+            continue
+        means = z[: m * b].reshape(m, b).mean(axis=1)
+        ratios.append(b * float(np.var(means)) / float(np.var(z)))
+    return float(np.sqrt(max(ratios)))
+
+
+def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "", over_flight: bool = False,
+                         std_factor: float = 1.0) -> dict:
     """Sensor-model estimates, their standard deviations (``*_std_*``: the filter's own, zero
     for a state not in the model) and the GPS-lag statistics after the first minute.
 
@@ -1576,7 +1613,9 @@ def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "", over_flight: bo
     the track moves over the flight (its std in time): a bias that drifts faster than the
     filter's random walk lets it is found as its flight mean, while the track's value at
     any one epoch lags the drift (calibration flight, 200 deg/h with the simulator's 30 %
-    drift: the mean within 0.3-2.6 deg/h, the last epoch 17-30 deg/h off, std 2.4)."""
+    drift: the mean within 0.3-2.6 deg/h, the last epoch 17-30 deg/h off, std 2.4).
+    ``std_factor`` widens the stds (``innovation_colour_factor``; ``*_filter_std_*`` keep
+    the filter's own), and is reported as ``std_colour_factor``."""
     if not len(epochs):
         return {}
     names = ("dpsi1", "dtheta1", "dpsi2", "dphi2", "dtheta3", "dphi3")
@@ -1602,13 +1641,16 @@ def sensor_model_summary(epochs: pd.DataFrame, prefix: str = "", over_flight: bo
     out = {}
     for (name, unit), cols in groups.items():
         out[f"{prefix}{name}_{unit}"] = [value(c, sc) for c, _, sc in cols]
-        out[f"{prefix}{name}_std_{unit}"] = [value(sd, sc) for _, sd, sc in cols]
+        own = [value(sd, sc) for _, sd, sc in cols]
+        out[f"{prefix}{name}_filter_std_{unit}"] = own
+        out[f"{prefix}{name}_std_{unit}"] = [v * std_factor for v in own]
         if over_flight:
             out[f"{prefix}{name}_spread_{unit}"] = [
                 float(rows[c].std(ddof=0) / sc) if c in rows else float("nan")
                 for c, _, sc in cols]
     return {
         **out,
+        f"{prefix}std_colour_factor": float(std_factor),
         f"{prefix}gps_lag_ms": {"mean": float(np.mean(lag[late]) * 1e3),
                                 "std": float(np.std(lag[late]) * 1e3),
                                 "final": float(lag[-1] * 1e3)},

@@ -41,6 +41,7 @@ from processing.navigation import strapdown as sd
 from processing.navigation.filter1 import (
     Filter1Result,
     epoch_table,
+    innovation_colour_factor,
     nav_table,
     prior_covariance,
     process_noise_discrete,
@@ -222,7 +223,8 @@ def smooth(result: Filter1Result) -> Filter1Result:
     epochs = epoch_table(st["ep_t"], att, e["rate"], cov, ix, nom)
     report = dict(result.report)
     report["smoothed"] = True
-    report.update(sensor_model_summary(epochs, prefix="smoothed_", over_flight=True))
+    report.update(sensor_model_summary(epochs, prefix="smoothed_", over_flight=True,
+                                       std_factor=innovation_colour_factor(result.innovations)))
     store = dict(st)
     store["smoothed_error"] = es
     return Filter1Result(table, epochs, result.innovations, report, store, smoothed=True)
