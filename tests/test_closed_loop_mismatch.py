@@ -78,10 +78,12 @@ def test_an_undeclared_housing_lag_is_fitted_within_ten_percent():
     assert within_declared(row), (row["after_loop"], row["declared_true"])
 
 
-@pytest.mark.parametrize("seed", [498, 515])
+@pytest.mark.parametrize("seed", [475, 498, 515])
 def test_a_clean_mismatch_flight_adds_nothing(tmp_path, seed):
     """Two of the clean short flights where the series variance read as equal terms added a
-    flow-angle offset (+0.13 and +0.16 deg against true B0 errors of +0.005 and +0.009)."""
+    flow-angle offset (+0.13 and +0.16 deg against true B0 errors of +0.005 and +0.009);
+    seed 475 added a probe lever arm of -0.189 m (true +0.022) while the probe residual
+    carried the interpolated IMU means' smoothing and the load factor."""
     from processing.diagnostics.run import diagnose
     from processing.simulation.run import simulate
 
