@@ -43,6 +43,26 @@ def test_an_undeclared_value_is_found_first_within_its_tolerance(effect, value, 
         assert c["dx_std_lag_free_m"] >= c["dx_std_lag_known_m"] > 0.0
 
 
+#: (effect, value): sensor errors the loop adds as filter states, mrad or mg
+STATE_CASES = [("accel_bias", 8.0), ("accel_cross_axis", 4.0)]
+
+
+@pytest.mark.parametrize(("effect", "value"), STATE_CASES)
+def test_an_undeclared_sensor_error_is_reported_with_an_uncertainty_that_holds(effect, value,
+                                                                               monkeypatch):
+    """Found first, and the filter's flight-mean estimate off the truth (in the frame the
+    filter estimates it in) by at most twice its reported std, RMS over the components:
+    seed 100 measured 0.145 mg against 0.30 and 0.78 mrad against 0.61. With the filter's
+    own std and the truth in the simulator's body frame the cross-axis error was 4 times
+    the std and more."""
+    import validation.closed_loop
+
+    monkeypatch.setattr(validation.closed_loop, "DECLARED_TRUE", False)  # not compared here
+    row = run_case(effect, value, 100, "calibration")
+    assert row["first_ok"], row["found"]
+    assert row["state_error_rms"] < 2.0 * row["state_std_rms"], row
+
+
 def test_the_recovery_factor_is_fitted_beside_the_housing_constants(tmp_path):
     """The recovery from the flight's own calibration fit with lambda_e and alpha free
     (``recovery_calibration``), so the declared housing constants' errors (here lambda_s
