@@ -108,6 +108,8 @@ class FlexOptions:
     #: the interpolated means (False), whose smoothing it prefers to the exact w' noise:
     #: short flight, seed 475, displacement error 4.9 mm RMS against 8.4 mm exact.
     integral_means: bool = False
+    #: with integral_means, w' over one more window (``WindowIntegral.mean_derivative``)
+    integral_wdot_smoothed: bool = False
     match_noise: bool = True  # second pass with accel noise matched to the innovations
     accel_sigma_floor_ms2: float = 0.01
     nominal_rate_hz: float = 40.0
@@ -366,10 +368,17 @@ class WindowIntegral:
         tr = np.asarray(t, float) - self.t0
         return (self.spline(tr) - self.spline(tr - period)) / period
 
-    def mean_derivative(self, t: np.ndarray, period: float) -> np.ndarray:
+    def mean_derivative(self, t: np.ndarray, period: float, smoothed: bool = False
+                        ) -> np.ndarray:
         """Mean of the signal's derivative over (t - period, t]: the difference of the
-        spline's slopes at the window's ends. Exact, so it carries the samples' noise at
-        twice the power of interpolated means."""
+        spline's slopes at the window's ends, exact, with the samples' noise at twice the
+        power of interpolated means. ``smoothed``: over one more window, the difference of
+        the means over the windows half a period after and before (a second difference of
+        the integral): 0.4 % lost at 2 Hz, and about half the noise's excess."""
+        if smoothed:
+            t = np.asarray(t, float)
+            return (self.mean(t + 0.5 * period, period) - self.mean(t - 0.5 * period, period)) \
+                / period
         tr = np.asarray(t, float) - self.t0
         return (self.rate(tr) - self.rate(tr - period)) / period
 
@@ -392,10 +401,12 @@ def navigation_interval_means(nav: pd.DataFrame) -> np.ndarray:
 
 
 def integral_window_rates(rates: WindowIntegral, t: np.ndarray, period: float,
-                          smoothing: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                          smoothing: int = 1, smoothed_derivative: bool = False
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """Mean rate and mean angular acceleration over each window (t - period, t] from the
-    rate's running integral (``WindowIntegral``): neither smoothed by interpolation."""
-    wd = rates.mean_derivative(t, period)
+    rate's running integral (``WindowIntegral``): neither smoothed by interpolation
+    (``smoothed_derivative``: w' over one more window, ``WindowIntegral.mean_derivative``)."""
+    wd = rates.mean_derivative(t, period, smoothed_derivative)
     if smoothing > 1 and t.size > smoothing:
         wd = signal.savgol_filter(wd, smoothing, 2, axis=0)
     return rates.mean(t, period), wd
@@ -471,7 +482,8 @@ def flex_inputs(state, opts: FlexOptions) -> FlexInputs:
             rates = WindowIntegral(ts, _filled(ts, navigation_interval_means(nav)))
         else:  # instantaneous rates (a navigation made elsewhere)
             rates = WindowIntegral.of_samples(ts, _filled(ts, ws))
-        w, wd = integral_window_rates(rates, t, ACCEL_PERIOD_S, opts.wdot_smoothing)
+        w, wd = integral_window_rates(rates, t, ACCEL_PERIOD_S, opts.wdot_smoothing,
+                                      opts.integral_wdot_smoothed)
         source += ", window integrals"
     else:
         f1 = _rate_at(ti, fi, t)

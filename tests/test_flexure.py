@@ -405,8 +405,9 @@ def test_the_probe_kinematics_agree_with_the_simulator_to_a_centimetre(tmp_path)
     tr = pd.read_parquet(tmp_path / "truth" / fid / "trajectory.parquet")
     at = pd.read_parquet(tmp_path / "truth" / fid / "adp_accel.parquet")
 
-    def reading(integral: bool) -> float:
-        inp = flex_inputs(state, FlexOptions(integral_means=integral))
+    def reading(integral: bool, smoothed: bool = False) -> float:
+        inp = flex_inputs(state, FlexOptions(integral_means=integral,
+                                             integral_wdot_smoothed=smoothed))
         ts = at["sample_gps_time_s"].to_numpy()
         z = np.column_stack([np.interp(inp.t, ts, at[f"true_a{c}_ms2"]) for c in "xyz"])
         roll = np.interp(inp.t, ts, at["probe_roll_rad"])
@@ -428,4 +429,5 @@ def test_the_probe_kinematics_agree_with_the_simulator_to_a_centimetre(tmp_path)
         return float(np.sum(sig * res) / np.sum(sig * sig))
 
     assert abs(reading(True)) < 0.01
+    assert abs(reading(True, smoothed=True)) < 0.01  # w' over one more window, as streamed
     assert reading(False) < -0.02

@@ -40,6 +40,15 @@ PROBE_RIGID_BAND_HZ = (0.1, 2.0)
 #: probe declared right: -0.059 m nominal, -0.066 m mismatch, where the rigid-wing stream
 #: less its load-factor part reads +0.004 and -0.010; docs/diagnostics.md).
 BENT_PROBE_RIGID = False
+#: the rigid-wing residual from the IMU's exact means over each probe window
+#: (``FlexOptions.integral_means``): the chain's kinematics then agree with the
+#: simulator's to 2 mm of probe position where the interpolated means read -35 mm (short
+#: flight, seed 475), and the probe lever arm at -0.3 m reads -0.141 and -0.080 m where
+#: they read -0.176 and -0.120 (seeds 110, 111). w' is taken over one more window
+#: (``integral_wdot_smoothed``): exact, it carries twice the gyro noise, and the ADP delay
+#: read from the short flights went +5.2 ms on seed 101 (40 ms) against +3.2 smoothed
+#: and +0.6 with interpolated means; over ten short flights, RMS 2.0, 1.5 and 0.9 ms.
+PROBE_RIGID_INTEGRAL_MEANS = True
 
 
 def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame | None:
@@ -134,9 +143,9 @@ def rigid_probe_residual(state, bent: bool = False
     probe would sense (Eq. 50, d = 0; m/s^2), and the load factor less one (g), or None
     without both triads.
 
-    The IMU's force and rates are its exact means over each probe window
-    (``FlexOptions.integral_means``): interpolated means lose 0.6-1.2 % of the angular
-    acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU read as a
+    The IMU's force and rates are its interpolated means over each probe window, or its
+    exact ones (``PROBE_RIGID_INTEGRAL_MEANS``): interpolated means lose 0.6-1.2 % of the
+    angular acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU reads as a
     probe 4 cm further forward (short flight, seed 475, nominal simulator: -0.082 m with
     the declared position right, -0.043 with exact means).
 
@@ -147,7 +156,8 @@ def rigid_probe_residual(state, bent: bool = False
 
     if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
         return None
-    inp = flex_inputs(state, FlexOptions(integral_means=True))
+    inp = flex_inputs(state, FlexOptions(integral_means=PROBE_RIGID_INTEGRAL_MEANS,
+                                         integral_wdot_smoothed=True))
     flex = state.products.get("flex") if bent and state.config.models("wing_flex") else None
     pred = bent_probe_accel(inp, flex) if flex is not None else rigid_probe_accel(inp, inp.r,
                                                                                  inp.v0)
