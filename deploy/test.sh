@@ -13,6 +13,7 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
 fi
 # PostgreSQL, Redis and RabbitMQ for the service tests: started here when they are down.
 bash deploy/services.sh
-# One pytest worker per core (PYTEST_WORKERS overrides; 0 runs in this process): the suite's
-# simulated flights and service tests are independent (own databases, queues and ports).
-exec .venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-auto}" "$@"
+# PYTEST_WORKERS=N runs N pytest workers (pytest-xdist). Serial by default: on a fresh
+# clone (numba's cache empty) one parallel run waited on a service stack whose Celery
+# worker had died, which a serial run has not shown.
+exec .venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-0}" "$@"
