@@ -242,12 +242,18 @@ def ideal_temperature(tas_ms, cp_j_kg_k, t0, eta: float) -> np.ndarray:
 # --------------------------------------------------------------------------- the cost
 
 
-def _segment_columns(seg_id: np.ndarray, n_seg: int, alt_m: np.ndarray | None) -> list:
-    """Design columns: one T_0 per segment, and with heights one lapse term per segment.
+def _segment_columns(seg_id: np.ndarray, n_seg: int, alt_m: np.ndarray | None,
+                     time_s: np.ndarray | None = None) -> list:
+    """Design columns: one T_0 per segment, with heights one lapse term per segment, and
+    with times one drift term per segment.
 
     The lapse term ``(h - mean h)`` takes up the temperature change of the +-25 m height
     wander that Eq. 78 leaves as error (0.0065 K/m x 25 m = 0.16 K, as large as the lag
-    transients of a 15 m/s speed change).
+    transients of a 15 m/s speed change). The drift term ``(t - mean t)`` takes up the air's
+    own change along a leg: a 20-minute leg crosses 90 km, where a horizontal gradient of
+    0.5 K/100 km or a few cm/s of mesoscale ascent moves the static temperature by
+    hundredths of a kelvin, which a speed schedule that is not symmetric in time turns into
+    an error of the recovery factor (seed 110 of the mismatch calibration flight: +0.005).
     """
     cols = [(seg_id == k).astype(float) for k in range(n_seg)]
     if alt_m is not None:
@@ -255,6 +261,12 @@ def _segment_columns(seg_id: np.ndarray, n_seg: int, alt_m: np.ndarray | None) -
             m = seg_id == k
             if m.any() and np.all(np.isfinite(alt_m[m])):
                 cols.append(np.where(m, alt_m - alt_m[m].mean(), 0.0))
+    if time_s is not None:
+        for k in range(n_seg):
+            m = seg_id == k
+            if m.sum() > 1:
+                span = max(float(np.ptp(time_s[m])), 1.0)
+                cols.append(np.where(m, (time_s - time_s[m].mean()) / span, 0.0))
     return cols
 
 
@@ -263,7 +275,8 @@ class _Problem:
     """S(lambda_e, alpha) on a record: T_v once (it depends on lambda_s only), the rest per call."""
 
     def __init__(self, time_s, measured, tas_ms, cp, segments, lambda_s, fit_eta, eta,
-                 cutoff_hz, order, max_gap_s, fixed, alt_m=None, profiles=None):
+                 cutoff_hz, order, max_gap_s, fixed, alt_m=None, profiles=None,
+                 drift=False):
         t = np.asarray(time_s, dtype=float)
         self.blocks = split_blocks(t, measured, max_gap_s)
         self.t_v = [ventilation_temperature(x, self.blocks.dt_s, lambda_s, cutoff_hz, order)
@@ -288,7 +301,8 @@ class _Problem:
         self.time_s = t[self.use]
         self.measured = np.asarray(measured, dtype=float)[self.use]
         alt_used = None if alt_m is None else np.asarray(alt_m, float)[self.use]
-        cols = _segment_columns(self.seg_id, len(segments), alt_used)
+        cols = _segment_columns(self.seg_id, len(segments), alt_used,
+                                self.time_s if drift else None)
         self.on_profile = self.seg_id >= len(segments)
         if band is not None and self.on_profile.any():
             cols += _profile_columns(alt_used, self.on_profile, band)
@@ -527,7 +541,8 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
                     cutoff_hz: float | None = DEFAULT_CUTOFF_HZ, order: int = DEFAULT_ORDER,
                     max_gap_s: float = 1.0, fixed: dict | None = None,
                     f_scale_c: float = 0.05, alt_m=None,
-                    profiles: list[ProfileSegment] | None = None) -> CalibrationFit:
+                    profiles: list[ProfileSegment] | None = None,
+                    drift: bool = False) -> CalibrationFit:
     """lambda_e and alpha (Eqs. 70-76) from a thermistor record and its calibration segments.
 
     ``measured``: thermistor temperature (degC or K; T_0 comes out in the same unit);
@@ -545,7 +560,7 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
     if method not in ("robust", "newton"):
         raise ValueError(f"method must be 'robust' or 'newton', not {method!r}")
     prob = _Problem(time_s, measured, tas_ms, cp_j_kg_k, segments, lambda_s, fit_eta, eta,
-                    cutoff_hz, order, max_gap_s, fixed, alt_m, profiles)
+                    cutoff_hz, order, max_gap_s, fixed, alt_m, profiles, drift)
     if prob.use.size < 10:
         raise ValueError("calibration segments hold too few valid samples")
     if not prob.free:

@@ -134,6 +134,9 @@ class TemperatureOptions:
     #: the housing fit also uses the climbs and descents through the same heights (their
     #: hysteresis: ``calibration.find_profile_segments``); False: the level segments only
     housing_fit_profiles: bool = True
+    #: the housing fit gives each level segment a temperature drift in time beside its T_0
+    #: and lapse (``calibration._segment_columns``); False: T_0 and lapse only (Eq. 78)
+    housing_fit_drift: bool = True
     alt_tolerance_m: float = 25.0
     min_speed_change_ms: float = 15.0
     segment_settle_s: float = 200.0
@@ -210,7 +213,7 @@ def _lag_parameters(config, time_s, therm_c, tas_ms, cp, alt_m, options):
         fit = fit_housing_lag(time_s, therm_c, tas_ms, cp, segments, tc.lambda_s,
                               options.method, fit_eta, recovery,
                               options.cutoff_hz, options.order, options.max_gap_s, fixed,
-                              alt_m=alt_m, profiles=profiles)
+                              alt_m=alt_m, profiles=profiles, drift=options.housing_fit_drift)
     except ValueError as exc:
         values = {"lambda_e": PAPER_LAMBDA_E, "alpha": PAPER_ALPHA, **fixed}
         sources.update({k: "default" for k in known if k not in fixed})
@@ -452,7 +455,8 @@ def recovery_calibration(state, options: TemperatureOptions | None = None) -> di
     fit = fit_housing_lag(rec.t, rec.therm_c, rec.tas_cal, rec.cp, segments,
                           state.config.temperature.lambda_s, options.method, True,
                           rec.recovery, options.cutoff_hz, options.order, options.max_gap_s,
-                          None, alt_m=rec.level_alt, profiles=profiles)
+                          None, alt_m=rec.level_alt, profiles=profiles,
+                          drift=options.housing_fit_drift)
     if fit.sigma_eta is None or not np.isfinite(fit.sigma_eta):
         raise ValueError("the calibration fit leaves the recovery factor undetermined")
     return {"eta": fit.eta, "sigma_eta": fit.sigma_eta, "lambda_e": fit.lambda_e,

@@ -31,18 +31,26 @@ def _clean(report: dict) -> dict:
     return _strict({k: v for k, v in report.items() if k not in VOLATILE})
 
 
+#: the short sample flight takes about a minute through the chain; a stuck job fails here
+PROCESS_TIMEOUT_S = 600.0
+
+
 @pytest.fixture(scope="module")
 def processed(stack, sample):
     r = stack.upload(sample.dump, sample.aircraft)
     assert r.status_code == 202, r.text
     up = r.json()
     seen = []
+    deadline = time.monotonic() + PROCESS_TIMEOUT_S
     with stack.client("reader") as c:
         while (job := c.get(f"/api/v1/jobs/{up['job_id']}").json())["state"] in (
                 "queued", "running", "waiting"):
             # The dump's overall progress; the stage is its flight's job's once it fanned out.
             step = job["children"][0] if job["children"] else job
             seen.append((step["stage"], job["progress"], dict(step["stages"])))
+            assert stack.procs["worker"].poll() is None, \
+                f"the stack's Celery worker exited ({stack.procs['worker'].returncode}): {job}"
+            assert time.monotonic() < deadline, f"job still {job['state']}: {job}"
             time.sleep(0.1)
     assert job["state"] == "succeeded", job
     return up, job, seen
