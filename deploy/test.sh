@@ -13,7 +13,14 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
 fi
 # PostgreSQL, Redis and RabbitMQ for the service tests: started here when they are down.
 bash deploy/services.sh
-# PYTEST_WORKERS=N runs N pytest workers (pytest-xdist). Serial by default: on a fresh
-# clone (numba's cache empty) one parallel run waited on a service stack whose Celery
-# worker had died, which a serial run has not shown.
-exec .venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-0}" "$@"
+# Two pytest-xdist workers by default (PYTEST_WORKERS=0: serial). The service and browser
+# tests form one group (tests/conftest.py) that one worker runs in order, so two service
+# stacks never share the brokers and databases at once. Schemathesis gives all its
+# generated cases one node id, which xdist runs once: that file runs serially first.
+workers="${PYTEST_WORKERS:-2}"
+if [ "$workers" = 0 ]; then
+  exec .venv/bin/python -m pytest -q "$@"
+fi
+.venv/bin/python -m pytest -q -p no:xdist tests/service/test_schema.py
+exec .venv/bin/python -m pytest -q -n "$workers" --dist loadgroup \
+  --ignore=tests/service/test_schema.py "$@"
