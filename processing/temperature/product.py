@@ -135,8 +135,12 @@ class TemperatureOptions:
     #: hysteresis: ``calibration.find_profile_segments``); False: the level segments only
     housing_fit_profiles: bool = True
     #: the housing fit gives each level segment a temperature drift in time beside its T_0
-    #: and lapse (``calibration._segment_columns``); False: T_0 and lapse only (Eq. 78)
-    housing_fit_drift: bool = True
+    #: and lapse (``calibration._segment_columns``). Off by default: on seven mismatch
+    #: calibration flights it took the recovery factor's RMS error from 0.0066 to 0.0052 and
+    #: lambda_e's from 4.9 to 3.2 %, but on indep101 (another generator, whose air warms
+    #: 0.28 K along the 20-minute leg, not linearly) lambda_e went from +9 % to -23 % and
+    #: the temperature error from 0.056 to 0.062 degC
+    housing_fit_drift: bool = False
     alt_tolerance_m: float = 25.0
     min_speed_change_ms: float = 15.0
     segment_settle_s: float = 200.0
