@@ -140,8 +140,9 @@ def probe_accel_stream(res: pd.DataFrame, nav: pd.DataFrame | None,
 def rigid_probe_residual(state, bent: bool = False
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Times (s, at the sampling instant), probe accelerometers minus what a rigid wing's
-    probe would sense (Eq. 50, d = 0; m/s^2), and the load factor less one (g), or None
-    without both triads.
+    probe would sense (Eq. 50, d = 0; m/s^2), and what a roll or pitch of the triad turns
+    into x and y (m/s^2: the load factor less one times g, and the predicted force along
+    the triad's z), or None without both triads.
 
     The IMU's force and rates are its interpolated means over each probe window, or its
     exact ones (``PROBE_RIGID_INTEGRAL_MEANS``): interpolated means lose 0.6-1.2 % of the
@@ -152,7 +153,13 @@ def rigid_probe_residual(state, bent: bool = False
     ``bent``: minus what the probe senses on the wing as the flexure product bends it
     (``flexure.bent_probe_accel``) where wing flexure is modelled and the product exists.
     """
-    from processing.flexure import FlexOptions, bent_probe_accel, flex_inputs, rigid_probe_accel
+    from processing.flexure import (
+        G0_MS2,
+        FlexOptions,
+        bent_probe_accel,
+        flex_inputs,
+        rigid_probe_accel,
+    )
 
     if "adp_accel" not in state.flight.streams or "imu" not in state.flight.streams:
         return None
@@ -162,7 +169,8 @@ def rigid_probe_residual(state, bent: bool = False
     pred = bent_probe_accel(inp, flex) if flex is not None else rigid_probe_accel(inp, inp.r,
                                                                                  inp.v0)
     r = inp.z - pred
-    return inp.t[inp.ok], r[inp.ok], inp.dn[inp.ok]
+    mixing = np.column_stack([G0_MS2 * inp.dn, pred[:, 2]])
+    return inp.t[inp.ok], r[inp.ok], mixing[inp.ok]
 
 
 def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
@@ -181,13 +189,12 @@ def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
     probe's timing and lever arm whatever the flexure model, in ``band_hz`` (zero-phase
     band-pass, then one sample per 0.1 s; above the band the two triads' noise dominates,
     and its derivative would inflate the sensitivity of a time shift) and less its part
-    along the load factor (``_without_load_factor``).
+    along what a roll of the triad mixes in (``_without_roll_mixing``).
     """
-    from processing.flexure import G0_MS2
 
     if residual is None:
         return None
-    t, r, load = residual
+    t, r, mixing = residual
     n = 80  # 2 s at 40 Hz
     if t.size <= 2 * n:
         return None
@@ -199,8 +206,7 @@ def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
     else:
         shifted = t + adp_stamp_shift_s(state.config)
         r, t_b = _band_limited(r, shifted, band_hz, n)
-        r = _without_load_factor(r, _band_limited(G0_MS2 * load[:, None], shifted, band_hz,
-                                                  n)[0][:, 0])
+        r = _without_roll_mixing(r, _band_limited(mixing, shifted, band_hz, n)[0])
         t = t_b
     if std is None:
         std = np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-3)
@@ -210,21 +216,26 @@ def rigid_probe_accel_stream(state, residual, std: np.ndarray | None = None,
                           meta={"std": np.asarray(std).tolist()})
 
 
-def _without_load_factor(r: np.ndarray, load_ms2: np.ndarray) -> np.ndarray:
-    """``r`` less its least-squares part along the load factor (each component alone).
+def _without_roll_mixing(r: np.ndarray, mixing: np.ndarray) -> np.ndarray:
+    """``r`` less its least-squares part along the columns of ``mixing`` (each component
+    of ``r`` alone): the load factor and the predicted force along the triad's z.
 
-    The probe triad's roll or pitch against its declaration and the tip's roll as the wing
-    bends turn the load factor into x and y; the bending filter estimates both, and
-    neither is the probe's timing or position. Left in, they read as a fore-aft position:
-    short flight, seed 475, -0.043 m on the nominal simulator with the probe declared right
-    (+0.004 without), -0.074 m on its mismatch variant (-0.010), where the probe's
-    positions are declared 2-4 cm off and its roll 0.4 deg off. The probe's position and
-    timing signatures are orthogonal to it (their information is kept whole there).
+    A roll of the probe triad against its declaration turns its z force into y, a pitch
+    into x, and the tip's roll as the wing bends does so in proportion to the load factor.
+    The bending filter estimates these, and none is the probe's timing or position. Left
+    in, they read as a fore-aft position through the roll acceleration at the tip (8.4 m
+    out, correlated with the yaw acceleration in turn entries): short flight, seed 475,
+    -0.043 m on the nominal simulator with the probe declared right (+0.004 without the
+    load factor), -0.074 m on its mismatch variant (-0.010); calibration flight, seed 110,
+    mismatch with the triad's roll 0.69 deg off, -0.149 m for a probe 0.3 m aft with the
+    load factor alone taken out. The probe's position and timing signatures keep their
+    part orthogonal to these.
     """
-    ll = float(np.dot(load_ms2, load_ms2))
-    if ll <= 0.0:
+    m = mixing[:, np.any(mixing != 0.0, axis=0)]
+    if not m.size:
         return r
-    return r - np.outer(load_ms2, load_ms2 @ r / ll)
+    coef, *_ = np.linalg.lstsq(m, r, rcond=None)
+    return r - m @ coef
 
 
 def _band_limited(r: np.ndarray, t_stamp: np.ndarray, band_hz, edge: int):
