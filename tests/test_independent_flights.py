@@ -88,3 +88,38 @@ def test_housing_constants_from_the_flight_when_not_declared(tmp_path):
     temperature_stage(state, TemperatureOptions(housing_fit_profiles=False))
     assert state.report["temperature"]["estimate"]["profiles"] == []
     assert error_c() > with_profiles
+
+
+def test_an_effect_the_flight_cannot_find_is_named_with_the_size_it_could(tmp_path):
+    """indep102 (a 13-minute turbulence leg, few heading changes) with its probe's B0
+    declared 0.4 deg off and the beta offset left out of the model: the loop adds nothing
+    (p 0.029 against 0.01; 0.444 +- 0.18 deg measured), and the diagnosis says that this
+    flight would only have found an offset from about 0.47 deg, instead of staying silent.
+    The limit is z(1 - 0.005) times the estimate's std, so it must exceed the std twice
+    over and the 0.05 deg negligible size."""
+    import tomllib
+
+    import tomli_w
+
+    from processing.config import load_aircraft
+    from processing.diagnostics.run import diagnose_flight
+    from processing.ingest.flights import ingest
+    from validation.closed_loop import INDEPENDENT, MODEL_OVERRIDE, independent_truth
+
+    folder = data_file("independent", "indep102")
+    effect, spoil, _, _ = INDEPENDENT["beta offset -0.4 deg"]
+    data = tomllib.loads((folder / "aircraft.toml").read_text())
+    data["model"].update(MODEL_OVERRIDE)
+    spoil(data)
+    data["model"].pop(effect, None)
+    (tmp_path / "aircraft.toml").write_text(tomli_w.dumps(data))
+    cfg = load_aircraft(tmp_path / "aircraft.toml")
+    flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                    min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+    doc = diagnose_flight(flight, cfg, independent_truth(folder), tmp_path / "report")
+    assert not doc["iterations"]
+    [limit] = [d for d in doc["detection_limits"] if d["effect"] == effect]
+    assert limit["detectable_from"] > max(2.0 * limit["std"], limit["negligible"])
+    assert 0.3 < limit["detectable_from"] < 1.0
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "could not have found them" in page and effect in page

@@ -557,6 +557,39 @@ def vertical_wind_objection(before: ChainRun, after: ChainRun) -> str | None:
             f"against the wind")
 
 
+def detection_limits(rows: list[dict], catalogue: list[Candidate], alpha: float) -> list[dict]:
+    """The candidates of the last test that were not found and that this flight could not
+    have found at a size that matters: for each one-parameter candidate with a negligible
+    size, the smallest |value| whose estimate would reach the iteration's threshold
+    (``z_(1 - threshold/2)`` times the estimate's std, t with the variance's degrees of
+    freedom), listed where it exceeds the negligible size. A beta offset on a straight
+    turbulence leg, whose heading hardly changes, is the case: its absence from the found
+    effects says nothing about it, and the report says so instead of staying silent."""
+    by_name = {c.name: c for c in catalogue}
+    threshold = alpha / max(len(rows), 1)
+    out = []
+    for row in rows:
+        cand = by_name.get(row["effect"])
+        if cand is None or len(cand.parameters) != 1 or not cand.negligible \
+                or row["p_value"] < threshold:
+            continue
+        key = cand.parameters[0]
+        std = (row.get("uncertainty") or {}).get(key)
+        small = cand.negligible.get(key)
+        if std is None or small is None or not np.isfinite(std) or std <= 0.0:
+            continue
+        dof = row.get("variance_dof")
+        q = 1.0 - threshold / 2.0
+        z = float(stats.norm.ppf(q) if dof is None else stats.t.ppf(q, dof))
+        limit = z * float(std)
+        if limit > small:
+            out.append({"effect": cand.name, "parameter": key,
+                        "estimate": float(row["parameters"][key]), "std": float(std),
+                        "p_value": float(row["p_value"]), "threshold": threshold,
+                        "detectable_from": limit, "negligible": float(small)})
+    return out
+
+
 def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: float = 0.01,
                 min_explained: float = 0.001, max_iterations: int = 6,
                 on_iteration=None, runs: dict | None = None, workers: int = 1) -> dict:
@@ -599,6 +632,9 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
                             "p_by_variance": r.p_by_variance,
                             "explained_fraction": r.explained_fraction,
                             "parameters": r.parameters, "uncertainty": r.uncertainty,
+                            # None: the variance is known (a normal, not a t, distribution)
+                            "variance_dof": (float(r.variance_dof)
+                                             if np.isfinite(r.variance_dof) else None),
                             "plausible": c.plausible(r.parameters),
                             "range": c.range_text(),
                             "beyond_negligible_p": c.margin_p_value(r),
@@ -771,6 +807,10 @@ def closed_loop(chain: Chain, config: Any, catalogue: list[Candidate], alpha: fl
         "negligible": negligible,
         # candidates this flight could not test: none of their streams carries them
         "untestable": untestable,
+        # candidates not found whose estimate here is too uncertain to rule out a size
+        # that matters (the smallest value this flight would have found)
+        "detection_limits": detection_limits(tested_log[-1] if tested_log else [],
+                                             catalogue, alpha),
         # motion the residuals follow with the sign the air itself gives (gust response)
         "air_response": air,
         "final_model": getattr(config, "model", None),

@@ -240,6 +240,14 @@ def summary_html(doc: dict) -> str:
         for u in doc.get("untestable", []))
     blind = (f"<li>not testable on this flight (nothing here would show them): {blind}</li>"
              if blind else "")
+    weak = "; ".join(
+        f"<b>{html.escape(d['effect'])}</b> only from {d['detectable_from']:.3g} "
+        f"{html.escape(d['parameter'])} (estimate here {d['estimate']:+.3g} &plusmn; "
+        f"{d['std']:.2g}, p = {d['p_value']:.2g})"
+        for d in doc.get("detection_limits", []))
+    if weak:
+        blind += (f"<li>not found, but this flight could not have found them at a size that "
+                  f"matters: {weak}</li>")
     air = "; ".join(f"<b>{html.escape(a['stream'])}</b> {html.escape(a['component'])} with "
                     f"{html.escape(a['motion'])}: r = {a['r']:+.2f}"
                     for a in doc.get("air_response", []))
