@@ -112,3 +112,18 @@ def test_a_clean_mismatch_flight_adds_nothing(tmp_path, seed):
                    aircraft=tmp_path / "aircraft.toml")[0]
     assert doc["iterations"] == [], [(i["effect"], i["p_value"]) for i in doc["iterations"]]
     assert {t["effect"] for t in doc["tested"][0]} >= set(CLEAN_LEFT_OUT)
+
+
+def test_a_triad_rolled_against_its_declaration_does_not_move_the_probe(monkeypatch):
+    """Calibration flight, mismatch seed 110: the probe triad's roll declared 0.69 deg off,
+    and the probe 0.3 m aft of its declaration. The roll turns the tip's roll acceleration
+    (8.4 m out, going with the yaw acceleration in turn entries) into y; with only the
+    load factor taken out of probe_rigid the loop read -0.448 +- 0.008 m, and with the
+    triad's z force taken out too, -0.282 +- 0.017 (``streams._without_roll_mixing``).
+    Tolerance: the issue's 0.1 m."""
+    import validation.closed_loop
+
+    monkeypatch.setattr(validation.closed_loop, "DECLARED_TRUE", False)  # not compared here
+    row = run_case("probe_lever_arm", -0.3, 110, "calibration")
+    assert row["first_ok"], row["found"]
+    assert row["estimate"] == pytest.approx(-0.3, abs=0.1)
