@@ -83,9 +83,12 @@ def cmd_diagnose(args) -> int:
                         workers=args.workers):
         added = ", ".join(f"{it['effect']} {it['parameters']}" for it in doc["iterations"])
         blind = ", ".join(u["effect"] for u in doc.get("untestable", []))
+        weak = ", ".join(f"{d['effect']} (only from {d['detectable_from']:.3g} "
+                         f"{d['parameter']})" for d in doc.get("detection_limits", []))
         print(f"{doc['flight_id']}: {added or 'no effect added'}; "
               f"unexplained: {len(doc['unexplained'])} stream(s)"
-              + (f"; not testable on this flight: {blind}" if blind else ""))
+              + (f"; not testable on this flight: {blind}" if blind else "")
+              + (f"; not found, and this flight could not have found: {weak}" if weak else ""))
     return 0
 
 
