@@ -227,9 +227,9 @@ def _without_roll_mixing(r: np.ndarray, mixing: np.ndarray) -> np.ndarray:
     out, correlated with the yaw acceleration in turn entries): short flight, seed 475,
     -0.043 m on the nominal simulator with the probe declared right (+0.004 without the
     load factor), -0.074 m on its mismatch variant (-0.010); calibration flight, seed 110,
-    mismatch with the triad's roll 0.69 deg off, -0.149 m for a probe 0.3 m aft with the
-    load factor alone taken out. The probe's position and timing signatures keep their
-    part orthogonal to these.
+    mismatch with the triad's roll 0.69 deg off, a probe 0.3 m aft read -0.448 m with the
+    load factor alone taken out and -0.282 with both. The probe's position and timing
+    signatures keep their part orthogonal to these.
     """
     m = mixing[:, np.any(mixing != 0.0, axis=0)]
     if not m.size:

@@ -253,7 +253,8 @@ def _segment_columns(seg_id: np.ndarray, n_seg: int, alt_m: np.ndarray | None,
     own change along a leg: a 20-minute leg crosses 90 km, where a horizontal gradient of
     0.5 K/100 km or a few cm/s of mesoscale ascent moves the static temperature by
     hundredths of a kelvin, which a speed schedule that is not symmetric in time turns into
-    an error of the recovery factor (seed 110 of the mismatch calibration flight: +0.005).
+    an error of the recovery factor (seed 110 of the mismatch calibration flight: +0.0056
+    from the air alone).
     """
     cols = [(seg_id == k).astype(float) for k in range(n_seg)]
     if alt_m is not None:
@@ -552,8 +553,9 @@ def fit_housing_lag(time_s, measured, tas_ms, cp_j_kg_k, segments: list[Calibrat
     gets a lapse term per segment (see :func:`_segment_columns`); without it Eq. 78 as
     printed. ``profiles`` (:func:`find_profile_segments`, with ``alt_m``): the climbs and
     descents join the cost where both cover the heights, their ideal signal a temperature
-    profile in height they share (B-spline, ``PROFILE_KNOT_M``) plus the heating. Raises
-    ValueError without segments.
+    profile in height they share (B-spline, ``PROFILE_KNOT_M``) plus the heating. ``drift``:
+    each level segment also gets a temperature drift in time (:func:`_segment_columns`).
+    Raises ValueError without segments.
     """
     if not segments:
         raise ValueError("no calibration segment: need level flight with speed changes")
