@@ -137,9 +137,9 @@ class TemperatureOptions:
     #: the housing fit gives each level segment a temperature drift in time beside its T_0
     #: and lapse (``calibration._segment_columns``). Off by default: on seven mismatch
     #: calibration flights it took the recovery factor's RMS error from 0.0066 to 0.0052 and
-    #: lambda_e's from 4.9 to 3.2 %, but on indep101 (another generator, whose air warms
-    #: 0.28 K along the 20-minute leg, not linearly) lambda_e went from +9 % to -23 % and
-    #: the temperature error from 0.056 to 0.062 degC
+    #: lambda_e's from 4.9 to 3.2 %, but on indep101 (another generator; its air's linear
+    #: trend is 0.28 K over the 20-minute leg, with 0.16 K of scatter) lambda_e went from
+    #: +9 % to -23 % and the temperature error from 0.056 to 0.062 degC
     housing_fit_drift: bool = False
     alt_tolerance_m: float = 25.0
     min_speed_change_ms: float = 15.0
