@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-from scipy import signal, stats
+from scipy import fft, signal, stats
 
 
 @dataclass
@@ -54,8 +54,10 @@ def autocorrelation(x: np.ndarray, max_lag: int) -> np.ndarray:
     """Sample autocorrelation at lags 1..max_lag (FFT, mean removed)."""
     x = np.asarray(x, float) - np.mean(x)
     n = x.size
-    f = np.fft.rfft(x, 2 * n)
-    acov = np.fft.irfft(f * np.conj(f))[: max_lag + 1] / n
+    # zero-padded to a fast length: 2n itself may hold a large prime (20 times slower)
+    m = fft.next_fast_len(2 * n - 1, real=True)
+    f = fft.rfft(x, m)
+    acov = fft.irfft(f * np.conj(f), m)[: max_lag + 1] / n
     return acov[1:] / acov[0] if acov[0] > 0 else np.zeros(max_lag)
 
 

@@ -49,6 +49,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy import fft
 from scipy.ndimage import uniform_filter1d
 from scipy.optimize import least_squares
 
@@ -447,8 +448,9 @@ def integrated_autocorrelation(r: np.ndarray) -> float:
     """1 + 2 sum of the autocorrelation up to its first negative value (>= 1)."""
     r = np.asarray(r, dtype=float) - np.mean(r)
     n = r.size
-    spec = np.fft.rfft(r, 2 * n)
-    acf = np.fft.irfft(spec * np.conj(spec))[:n]
+    m = fft.next_fast_len(2 * n - 1, real=True)  # 2n may hold a large prime: slow
+    spec = fft.rfft(r, m)
+    acf = fft.irfft(spec * np.conj(spec), m)[:n]
     if acf[0] <= 0:
         return 1.0
     acf = acf / acf[0]
