@@ -513,6 +513,15 @@ INDEPENDENT = {
     "housing lag not known": ("housing_lag", lambda d: [d["temperature"].pop(k, None) for k in
                                                         ("lambda_e", "alpha_housing")],
                               None, None),
+    "antennas 0.4 m aft": ("antenna_lever_arm",
+                           lambda d: [d["positions"][g].__setitem__(0, d["positions"][g][0] - 0.4)
+                                      for g in ("gps1", "gps2")], "dx_m", 0.4),
+    # the truth is the declaration's 0.70 (the as-declared run adds nothing for it)
+    "recovery 0.78 declared": ("recovery_factor",
+                               lambda d: d["temperature"].update(recovery=0.78), "delta", -0.08),
+    # no truth: the generator's lag is not in its truth file; filter 1's own estimate, with
+    # the lag modelled, is in the as-declared run's navigation report
+    "GPS lag not modelled": ("gps_lag", lambda d: None, "ms", None),
 }
 
 
