@@ -123,3 +123,44 @@ def test_an_effect_the_flight_cannot_find_is_named_with_the_size_it_could(tmp_pa
     assert 0.3 < limit["detectable_from"] < 1.0
     page = (tmp_path / "report" / "report.html").read_text()
     assert "could not have found them" in page and effect in page
+
+
+@pytest.fixture(scope="module")
+def indep102_as_declared() -> dict:
+    """The loop on indep102 as declared (``validation.closed_loop.run_independent``)."""
+    from validation.closed_loop import run_independent
+
+    return run_independent(data_file("independent", "indep102"), "as declared")
+
+
+@pytest.mark.parametrize("case", ["antennas 0.4 m aft", "GPS lag not modelled"])
+def test_a_left_out_value_on_the_turbulence_leg_is_found_first_and_the_wind_as_declared(
+        case, indep102_as_declared):
+    """indep102 with both antennas declared 0.4 m forward of where they are, or with the GPS
+    lag left out of the model: the loop names that effect first; the antennas within the
+    issue's 0.1 m (0.404 measured), the lag within 5 ms of filter 1's own estimate with
+    the lag modelled (the generator's truth file has no lag: 19.95 ms, both); and the true
+    wind errors after the loop within 10 % (+ 5 mm/s) of the flight as declared (h 0.062,
+    w 0.047 m/s; the lag left out starts at 0.093 and 0.063)."""
+    from processing.config import load_aircraft
+    from processing.diagnostics.flight_chain import FlightChain
+    from processing.ingest.flights import ingest
+    from validation.closed_loop import WITHIN, WITHIN_FLOOR, run_independent
+
+    folder = data_file("independent", "indep102")
+    declared = indep102_as_declared
+    row = run_independent(folder, case)
+    assert row["first_ok"], row["found"]
+    if row["truth"] is not None:
+        assert row["estimate"] == pytest.approx(row["truth"], abs=0.1)
+    else:
+        cfg = load_aircraft(folder / "aircraft.toml")
+        flight = ingest(folder / "drive", bus_path=cfg.dbc,
+                        min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+        nav = FlightChain(flight, None, probe_window_s=None).run(cfg).extra["state"] \
+            .report["navigation"]
+        assert row["estimate"] == pytest.approx(nav["smoothed_gps_lag_ms"]["mean"], abs=5.0)
+    for metric, floor in zip(("wind_horizontal_rms_ms", "wind_vertical_rms_ms"),
+                             WITHIN_FLOOR, strict=False):
+        assert row["after"][metric] <= (1.0 + WITHIN) * declared["before"][metric] + floor, \
+            (metric, row["after"], declared["before"])

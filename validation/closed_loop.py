@@ -516,9 +516,9 @@ INDEPENDENT = {
     "antennas 0.4 m aft": ("antenna_lever_arm",
                            lambda d: [d["positions"][g].__setitem__(0, d["positions"][g][0] - 0.4)
                                       for g in ("gps1", "gps2")], "dx_m", 0.4),
-    # the truth is the declaration's 0.70 (the as-declared run adds nothing for it)
-    "recovery 0.78 declared": ("recovery_factor",
-                               lambda d: d["temperature"].update(recovery=0.78), "delta", -0.08),
+    # No recovery case: with the recovery factor left out of [model] the chain uses the
+    # nominal 0.70 whatever is declared, and these flights' heating is 0.70, so there is
+    # nothing to find (the simulator's variants change the data's instead).
     # no truth: the generator's lag is not in its truth file; filter 1's own estimate, with
     # the lag modelled, is in the as-declared run's navigation report
     "GPS lag not modelled": ("gps_lag", lambda d: None, "ms", None),
