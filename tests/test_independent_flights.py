@@ -133,15 +133,19 @@ def indep102_as_declared() -> dict:
     return run_independent(data_file("independent", "indep102"), "as declared")
 
 
-@pytest.mark.parametrize("case", ["antennas 0.4 m aft", "GPS lag not modelled"])
+@pytest.mark.parametrize(("case", "tolerance"), [("antennas 0.4 m aft", 0.1),
+                                                 ("ADP frames 40 ms late", 5.0),
+                                                 ("GPS lag not modelled", 5.0)])
 def test_a_left_out_value_on_the_turbulence_leg_is_found_first_and_the_wind_as_declared(
-        case, indep102_as_declared):
-    """indep102 with both antennas declared 0.4 m forward of where they are, or with the GPS
-    lag left out of the model: the loop names that effect first; the antennas within the
-    issue's 0.1 m (0.404 measured), the lag within 5 ms of filter 1's own estimate with
-    the lag modelled (the generator's truth file has no lag: 19.95 ms, both); and the true
-    wind errors after the loop within 10 % (+ 5 mm/s) of the flight as declared (h 0.062,
-    w 0.047 m/s; the lag left out starts at 0.093 and 0.063)."""
+        case, tolerance, indep102_as_declared):
+    """indep102 with both antennas declared 0.4 m forward of where they are, with its ADP
+    frames stamped 40 ms after their samples (the ADP delay left out), or with the GPS lag
+    left out of the model: the loop names that effect first, within the issue's
+    tolerance: antennas 0.1 m (0.404 measured), ADP delay 5 ms (41.02), and the lag within
+    5 ms of filter 1's own estimate with the lag modelled (the generator's truth file has
+    no lag: 19.95 ms, both); the true wind errors after the loop within 10 % (+ 5 mm/s) of
+    the flight as declared (h 0.062, w 0.047 m/s; the lag left out starts at 0.093 and
+    0.063, the ADP delay at 0.558 and 0.375)."""
     from processing.config import load_aircraft
     from processing.diagnostics.flight_chain import FlightChain
     from processing.ingest.flights import ingest
@@ -152,14 +156,15 @@ def test_a_left_out_value_on_the_turbulence_leg_is_found_first_and_the_wind_as_d
     row = run_independent(folder, case)
     assert row["first_ok"], row["found"]
     if row["truth"] is not None:
-        assert row["estimate"] == pytest.approx(row["truth"], abs=0.1)
+        assert row["estimate"] == pytest.approx(row["truth"], abs=tolerance)
     else:
         cfg = load_aircraft(folder / "aircraft.toml")
         flight = ingest(folder / "drive", bus_path=cfg.dbc,
                         min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
         nav = FlightChain(flight, None, probe_window_s=None).run(cfg).extra["state"] \
             .report["navigation"]
-        assert row["estimate"] == pytest.approx(nav["smoothed_gps_lag_ms"]["mean"], abs=5.0)
+        assert row["estimate"] == pytest.approx(nav["smoothed_gps_lag_ms"]["mean"],
+                                                abs=tolerance)
     for metric, floor in zip(("wind_horizontal_rms_ms", "wind_vertical_rms_ms"),
                              WITHIN_FLOOR, strict=False):
         assert row["after"][metric] <= (1.0 + WITHIN) * declared["before"][metric] + floor, \

@@ -40,6 +40,7 @@ every configuration (``wing_flex=false`` while the flexure stage diverges on suc
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import tempfile
 import time
@@ -516,6 +517,7 @@ INDEPENDENT = {
     "antennas 0.4 m aft": ("antenna_lever_arm",
                            lambda d: [d["positions"][g].__setitem__(0, d["positions"][g][0] - 0.4)
                                       for g in ("gps1", "gps2")], "dx_m", 0.4),
+    "ADP frames 40 ms late": ("adp_time_offset", lambda d: None, "ms", 40.0),
     # No recovery case: with the recovery factor left out of [model] the chain uses the
     # nominal 0.70 whatever is declared, and these flights' heating is 0.70, so there is
     # nothing to find (the simulator's variants change the data's instead).
@@ -523,6 +525,25 @@ INDEPENDENT = {
     # the lag modelled, is in the as-declared run's navigation report
     "GPS lag not modelled": ("gps_lag", lambda d: None, "ms", None),
 }
+
+
+def _stamped_late(flight, streams: tuple[str, ...], delay_s: float):
+    """The flight with the samples of ``streams`` stamped ``delay_s`` after they were taken,
+    as a probe whose frames leave that late would be stamped (a copy)."""
+    flight = copy.copy(flight)
+    flight.streams = dict(flight.streams)
+    for name in streams:
+        if name in flight.streams:
+            df = flight.streams[name].copy()
+            for col in ("gps_time_s", "logger_time_s"):
+                if col in df:
+                    df[col] = df[col] + delay_s
+            flight.streams[name] = df
+    return flight
+
+
+#: cases whose data, not declaration, are changed: the ingested flight is edited
+FLIGHT_EDITS = {"ADP frames 40 ms late": lambda f: _stamped_late(f, ("adp", "adp_accel"), 0.040)}
 
 
 def independent_truth(folder: Path) -> pd.DataFrame:
@@ -551,6 +572,8 @@ def run_independent(folder: Path, case: str) -> dict:
         cfg = load_aircraft(tmp / "aircraft.toml")
         flight = ingest(folder / "drive", bus_path=cfg.dbc,
                         min_latency_s=cfg.gps_min_latency_ms / 1e3).flights[0]
+        if case in FLIGHT_EDITS:
+            flight = FLIGHT_EDITS[case](flight)
         doc = diagnose_flight(flight, cfg, independent_truth(folder), tmp / "report")
         dt = time.perf_counter() - t0
     its = doc["iterations"]
