@@ -356,7 +356,7 @@ def clean_addition(it: dict, draw: dict | None, negligible: dict) -> dict:
             "real": real}
 
 
-def clean_alarms(seeds: list[int]) -> tuple[int, int, int]:
+def clean_alarms(seeds: list[int], scenario: str = "short") -> tuple[int, int, int]:
     """Iterations added on flights whose left-out effects are absent from the data.
 
     Left out: the flow-angle offsets, the probe lever-arm error and the ADP time offset (at
@@ -374,7 +374,7 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int, int]:
     for seed in seeds:
         with tempfile.TemporaryDirectory(prefix="flightmet-clean-") as tmp:
             tmp = Path(tmp)
-            s = simulate("short", seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
+            s = simulate(scenario, seed, tmp, CLEAN_OFF, CLEAN_LEFT_OUT, **MISMATCH)
             override_model(tmp / "aircraft.toml")
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             fid = s["flights"][0]["flight_id"]
@@ -403,8 +403,9 @@ def clean_alarms(seeds: list[int]) -> tuple[int, int, int]:
             what += "; true error " + ", ".join(
                 f"{k} {_fmt(before.get(k))} -> {_fmt(after.get(k))}"
                 for k in ERRORS[:3])
-        print(f"  clean seed {seed}: added [{what}]; smallest p: {smallest}{lag_txt}",
-              flush=True)
+        unexplained = ", ".join(u["stream"] for u in doc.get("unexplained", [])) or "-"
+        print(f"  clean seed {seed}: added [{what}]; smallest p: {smallest}{lag_txt}; "
+              f"unexplained: {unexplained}", flush=True)
     return alarms, false_alarms, len(seeds)
 
 
@@ -629,6 +630,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--effects", default=",".join(CASES))
     ap.add_argument("--clean", type=int, default=50, help="clean flights for the false alarms")
+    ap.add_argument("--clean-scenario", default="short",
+                    help="the scenario the clean flights fly (turbulence_leg: 5 min of strong "
+                         "turbulence)")
     ap.add_argument("--clean-start", type=int, default=400,
                     help="first seed of the clean flights (300-319 were used to tune)")
     ap.add_argument("--independent", type=Path, nargs="*", default=[],
@@ -699,9 +703,9 @@ def main() -> None:
         rows += print_pairs(args.pairs)
     if args.clean:
         seeds = list(range(args.clean_start, args.clean_start + args.clean))
-        alarms, false_alarms, n = clean_alarms(seeds)
-        head = f"on {n} clean short flights (seeds {seeds[0]}-{seeds[-1]}) at alpha = 0.01 " \
-            "per iteration"
+        alarms, false_alarms, n = clean_alarms(seeds, args.clean_scenario)
+        head = f"on {n} clean {args.clean_scenario} flights (seeds {seeds[0]}-{seeds[-1]}) " \
+            "at alpha = 0.01 per iteration"
         for what, k in (("flights that added an effect", alarms),
                         ("false alarms (an effect not beyond its negligible size in truth)",
                          false_alarms)):
