@@ -331,25 +331,45 @@ CLEAN_LEFT_OUT = ["probe_alpha_offset", "probe_beta_offset", "probe_lever_arm",
 
 
 #: effect -> how the true correction of a clean flight's declaration follows from the
-#: mismatch draw (declared minus true): the loop's estimate should be its negative
+#: mismatch draw (declared minus true) and the navigation frame's pitch against the
+#: airframe (deg): the loop's estimate should be its negative. The wind's w = V (theta -
+#: alpha) takes theta in filter 1's frame, whose pitch is the accelerometer triad's
+#: (``frames.imu_reference_rotation``), so A0 is right for the wind only against that frame,
+#: as an in-flight calibration against the INS would make it.
 DECLARATION_TRUTH = {
-    "probe_alpha_offset": lambda m: -m["a0_error_deg"],
-    "probe_beta_offset": lambda m: -m["b0_error_deg"],
-    "probe_lever_arm": lambda m: -m["probe_error_m"][0],
-    "adp_time_offset": lambda m: 0.0,
-    "gps_lag": lambda m: 0.0,
+    "probe_alpha_offset": lambda m, pitch: -m["a0_error_deg"] + pitch,
+    "probe_beta_offset": lambda m, pitch: -m["b0_error_deg"],
+    "probe_lever_arm": lambda m, pitch: -m["probe_error_m"][0],
+    "adp_time_offset": lambda m, pitch: 0.0,
+    "gps_lag": lambda m, pitch: 0.0,
 }
 
 
-def clean_addition(it: dict, draw: dict | None, negligible: dict) -> dict:
+def navigation_frame_pitch_deg(truth_dir: Path, aircraft: Path) -> float:
+    """The pitch (deg) of the frame filter 1 estimates the IMU in against the simulator's
+    body frame: the accelerometer triad's rotation about the antenna baseline
+    (``frames.imu_reference_rotation``, from the truth's cross-axis matrix)."""
+    par = pd.read_parquet(truth_dir / "parameters.parquet").set_index("name")["value"]
+    names = [f"accel_cross_axis_{i}{j}" for i in range(3) for j in range(3)]
+    if not all(n in par.index for n in names):
+        return 0.0
+    angles = frames.cross_axis_angles(np.reshape([par[n] for n in names], (3, 3)))
+    true_base = np.array([par[f"gps2_pos_{a}"] - par[f"gps1_pos_{a}"] for a in "xyz"])
+    declared = load_aircraft(aircraft)
+    decl_base = np.asarray(declared.gps2_m) - np.asarray(declared.gps1_m)
+    return float(np.degrees(frames.imu_reference_rotation(true_base, decl_base, angles)[1]))
+
+
+def clean_addition(it: dict, draw: dict | None, negligible: dict,
+                   frame_pitch_deg: float = 0.0) -> dict:
     """One effect a clean flight's loop added: its estimate, the true correction of the
-    declaration (the mismatch draw's error, zero for what the data lack) and whether that
-    truth exceeds the effect's negligible size, which makes the addition a declaration
-    error found rather than a false alarm."""
+    declaration (the mismatch draw's error, with the navigation frame's pitch for A0; zero
+    for what the data lack) and whether that truth exceeds the effect's negligible size,
+    which makes the addition a declaration error found rather than a false alarm."""
     key = CASES.get(it["effect"], (None, None, None))[2]
     est = it["parameters"].get(key) if key else None
-    truth = DECLARATION_TRUTH[it["effect"]](draw) if draw and it["effect"] in \
-        DECLARATION_TRUTH else None
+    truth = DECLARATION_TRUTH[it["effect"]](draw, frame_pitch_deg) if draw and \
+        it["effect"] in DECLARATION_TRUTH else None
     size = negligible.get(it["effect"], {}).get(key) if key else None
     real = truth is not None and size is not None and abs(truth) > size
     return {"effect": it["effect"], "estimate": est, "truth": truth, "negligible": size,
@@ -379,7 +399,8 @@ def clean_alarms(seeds: list[int], scenario: str = "short") -> tuple[int, int, i
             doc = diagnose(tmp / "drive", tmp / "report", aircraft=tmp / "aircraft.toml")[0]
             fid = s["flights"][0]["flight_id"]
             draw = json.loads((tmp / "truth" / fid / "meta.json").read_text()).get("mismatch")
-        added = [clean_addition(it, draw, negligible) for it in doc["iterations"]]
+            pitch = navigation_frame_pitch_deg(tmp / "truth" / fid, tmp / "aircraft.toml")
+        added = [clean_addition(it, draw, negligible, pitch) for it in doc["iterations"]]
         alarms += bool(added)
         false_alarms += any(not a["real"] for a in added)
         tested = sorted(doc["tested"][0] if doc["tested"] else [], key=lambda r: r["p_value"])
@@ -405,7 +426,8 @@ def clean_alarms(seeds: list[int], scenario: str = "short") -> tuple[int, int, i
                 for k in ERRORS[:3])
         unexplained = ", ".join(u["stream"] for u in doc.get("unexplained", [])) or "-"
         print(f"  clean seed {seed}: added [{what}]; smallest p: {smallest}{lag_txt}; "
-              f"unexplained: {unexplained}", flush=True)
+              f"unexplained: {unexplained}; navigation frame pitch {pitch:+.3f} deg",
+              flush=True)
     return alarms, false_alarms, len(seeds)
 
 
