@@ -123,16 +123,26 @@ def cross_axis_in_filter_frame(effect: str, par: pd.Series, aircraft: Path) -> n
     declaration error and the triads' random rotation about y read as millimetres of
     cross-axis error: calibration flight, seed 100, 4 mrad on both triads, all twelve
     estimates off by -0.7 to -2.6 mrad with a std of 0.1-0.6."""
-    def angles(name):
-        return frames.cross_axis_angles([[par[f"{name}_{i}{j}"] for j in range(3)]
-                                         for i in range(3)])
+    return frames.cross_axis_in_rotated_frame(_cross_axis_angles(par, effect),
+                                              filter_frame_rotation(par, aircraft))
 
+
+def _cross_axis_angles(par: pd.Series, name: str) -> np.ndarray:
+    """A triad's true cross-axis angles (rad) from the truth's parameters."""
+    return frames.cross_axis_angles([[par[f"{name}_{i}{j}"] for j in range(3)]
+                                     for i in range(3)])
+
+
+def filter_frame_rotation(par: pd.Series, aircraft: Path) -> np.ndarray:
+    """The rotation (rad) from the simulator's body frame to the frame filter 1 estimates
+    the IMU in (``frames.imu_reference_rotation``): the declared antenna baseline against
+    the true one, and the accelerometer triad's rotation about it (its pitch)."""
     true_base = np.array([par[f"gps2_pos_{a}"] - par[f"gps1_pos_{a}"] for a in "xyz"])
     declared = load_aircraft(aircraft) if aircraft.exists() else None
     decl_base = np.asarray(declared.gps2_m) - np.asarray(declared.gps1_m) if declared \
         else true_base
-    delta = frames.imu_reference_rotation(true_base, decl_base, angles("accel_cross_axis"))
-    return frames.cross_axis_in_rotated_frame(angles(effect), delta)
+    return frames.imu_reference_rotation(true_base, decl_base,
+                                         _cross_axis_angles(par, "accel_cross_axis"))
 
 
 def state_std_rms(iteration: dict | None) -> float | None:
@@ -350,14 +360,9 @@ def navigation_frame_pitch_deg(truth_dir: Path, aircraft: Path) -> float:
     body frame: the accelerometer triad's rotation about the antenna baseline
     (``frames.imu_reference_rotation``, from the truth's cross-axis matrix)."""
     par = pd.read_parquet(truth_dir / "parameters.parquet").set_index("name")["value"]
-    names = [f"accel_cross_axis_{i}{j}" for i in range(3) for j in range(3)]
-    if not all(n in par.index for n in names):
+    if not all(f"accel_cross_axis_{i}{j}" in par.index for i in range(3) for j in range(3)):
         return 0.0
-    angles = frames.cross_axis_angles(np.reshape([par[n] for n in names], (3, 3)))
-    true_base = np.array([par[f"gps2_pos_{a}"] - par[f"gps1_pos_{a}"] for a in "xyz"])
-    declared = load_aircraft(aircraft)
-    decl_base = np.asarray(declared.gps2_m) - np.asarray(declared.gps1_m)
-    return float(np.degrees(frames.imu_reference_rotation(true_base, decl_base, angles)[1]))
+    return float(np.degrees(filter_frame_rotation(par, aircraft)[1]))
 
 
 def clean_addition(it: dict, draw: dict | None, negligible: dict,
@@ -541,12 +546,12 @@ INDEPENDENT = {
                            lambda d: [d["positions"][g].__setitem__(0, d["positions"][g][0] - 0.4)
                                       for g in ("gps1", "gps2")], "dx_m", 0.4),
     "ADP frames 40 ms late": ("adp_time_offset", lambda d: None, "ms", 40.0),
-    # No recovery case: with the recovery factor left out of [model] the chain uses the
-    # nominal 0.70 whatever is declared, and these flights' heating is 0.70, so there is
-    # nothing to find (the simulator's variants change the data's instead).
     # no truth: the generator's lag is not in its truth file; filter 1's own estimate, with
     # the lag modelled, is in the as-declared run's navigation report
     "GPS lag not modelled": ("gps_lag", lambda d: None, "ms", None),
+    # No recovery case: with the recovery factor left out of [model] the chain uses the
+    # nominal 0.70 whatever is declared, and these flights' heating is 0.70, so there is
+    # nothing to find (the simulator's variants change the data's instead).
 }
 
 
