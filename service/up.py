@@ -44,6 +44,24 @@ def prepare(settings: Settings) -> None:
     if settings.broker.startswith("sqla+sqlite:///"):
         with sqlite3.connect(settings.broker.split("///", 1)[1]) as db:
             db.execute("PRAGMA journal_mode=WAL")
+    if settings.broker.startswith("sqla+"):
+        declare_broker_queue(settings)
+
+
+def declare_broker_queue(settings: Settings) -> None:
+    """Create kombu's tables and the job queue's row once, before API, worker and beat start.
+
+    kombu's SQLAlchemy transport creates a queue's row on first use and guards that only
+    within one process: API, worker and beat starting together can insert it twice, and the
+    worker dies on the UNIQUE constraint ("Unrecoverable error: IntegrityError").
+    """
+    from kombu import Connection
+
+    from service.queue import celery_config
+
+    options = celery_config(settings)["broker_transport_options"]
+    with Connection(settings.broker, transport_options=options) as conn:
+        conn.default_channel.queue_declare(queue=settings.queue)
 
 
 def child_env(settings: Settings) -> dict[str, str]:

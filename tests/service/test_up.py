@@ -82,3 +82,20 @@ def test_dead_worker_and_beat_are_restarted_and_the_api_stays_up(tmp_path):
         assert up.pid_of("api")[0] == api_pid  # the API was never restarted
     finally:
         up.stop()
+
+
+def test_the_embedded_broker_holds_the_job_queue_before_any_process_starts(tmp_path):
+    """kombu's SQLAlchemy transport inserts a queue's row on first use, guarded only within one
+    process; API, worker and beat starting together once inserted it twice and the worker died
+    on the UNIQUE constraint. `prepare` declares it first, so none of them inserts it."""
+    import sqlite3
+
+    from service.settings import Settings
+    from service.up import prepare
+
+    settings = Settings(data_dir=tmp_path, queue=f"flightmet-{uuid.uuid4().hex[:8]}")
+    prepare(settings)
+    prepare(settings)  # a restart finds it there
+    with sqlite3.connect(tmp_path / "broker.sqlite") as db:
+        rows = db.execute("SELECT name FROM kombu_queue").fetchall()
+    assert rows == [(settings.queue,)]
