@@ -399,3 +399,24 @@ def test_sonde_descent_profile():
     descent = df["phase"].to_numpy() == 7
     assert np.median(vd[descent]) == pytest.approx(5.0, abs=0.2)
     assert descent.sum() / 20.0 > 400.0
+
+
+def test_the_aircraft_rolls_away_from_a_lateral_gust_and_turns_its_nose_into_the_air():
+    """Signs of the simulated attitude response to gusts, as a stable aircraft gives them:
+    a gust to starboard brings the air from port, the port wing (leading the sideslip)
+    gains lift and the aircraft rolls right (dihedral, C_l_beta < 0) while its nose turns to
+    port, into the air (C_n_beta > 0); an updraft pitches the nose down (C_m_alpha < 0)."""
+    from types import SimpleNamespace
+
+    rate = 20.0
+    n = int(1200 * rate)
+    tas = np.full(n, 100.0)
+    c = SimpleNamespace(path_m=np.cumsum(tas) / rate, height_cmd=np.full(n, 500.0),
+                        track=np.zeros(n), tas=tas, air=np.ones(n))
+    atm = Atmosphere(seed=3)
+    gust = atm.turbulence_along_path(c.path_m, c.height_cmd)
+    _, _, wobble = trajectory._gust_responses(c, atm, trajectory.AircraftModel(), rate)
+    r = [np.corrcoef(wobble[:, k], gust[:, j])[0, 1] for k, j in ((0, 1), (1, 2), (2, 1))]
+    assert r[0] > 0.5, f"roll with the gust to starboard: r = {r[0]:+.2f}"
+    assert r[1] < -0.5, f"pitch with the updraft: r = {r[1]:+.2f}"
+    assert r[2] < -0.5, f"heading with the gust to starboard: r = {r[2]:+.2f}"

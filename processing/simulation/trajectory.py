@@ -89,7 +89,9 @@ class AircraftModel:
     gust_penetration_hz: float = 3.0
     altitude_hold_time_constant_s: float = 10.0
     horizontal_response_time_constant_s: float = 3.0
-    #: dihedral effect: roll per m/s of lateral gust
+    #: dihedral effect: roll per m/s of lateral gust. A gust to starboard brings the air from
+    #: port (beta < 0); the port wing, leading the sideslip, gains lift, so the aircraft rolls
+    #: to starboard, away from the side the air comes from (C_l_beta < 0)
     roll_gust_gain_rad_per_ms: float = 0.02
     #: weathercock stability: fraction of the gust flow angle (w/V, v/V) the nose follows
     pitch_gust_gain: float = 0.5
@@ -470,9 +472,11 @@ def _gust_responses(c: _Commands, atm: Atmosphere, a: AircraftModel, rate_hz: fl
     g_ne = np.column_stack([gust[:, 0] * ct - gust[:, 1] * st, gust[:, 0] * st + gust[:, 1] * ct])
     f_h = 1.0 / (2.0 * np.pi * a.horizontal_response_time_constant_s)
     drift = c.air[:, None] * lowpass(g_ne, f_h, rate_hz, order=2)
-    # Attitude: dihedral roll and weathercock pitch/yaw into the relative wind.
+    # Attitude: dihedral roll away from the relative wind (right wing down for a gust to
+    # starboard) and weathercock pitch/yaw into it (nose down in an updraft, nose to port
+    # for a gust to starboard).
     v_eff = np.maximum(c.tas, a.min_flight_speed_ms)
-    roll = -a.roll_gust_gain_rad_per_ms * lowpass(gust[:, 1], a.roll_response_hz, rate_hz, 2)
+    roll = a.roll_gust_gain_rad_per_ms * lowpass(gust[:, 1], a.roll_response_hz, rate_hz, 2)
     pitch = -a.pitch_gust_gain * lowpass(gust[:, 2], a.pitch_yaw_response_hz, rate_hz, 2) / v_eff
     yaw = -a.yaw_gust_gain * lowpass(gust[:, 1], a.pitch_yaw_response_hz, rate_hz, 2) / v_eff
     wobble = c.air[:, None] * np.column_stack([roll, pitch, yaw])
