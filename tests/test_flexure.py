@@ -392,8 +392,10 @@ def test_the_probe_kinematics_agree_with_the_simulator_to_a_centimetre(tmp_path)
     the truth's, what is left of the residual is the chain's own IMU force and rates at
     the probe (short flight, nominal, seed 475, 0.1-2 Hz as in the probe_rigid stream).
     Read as a fore-aft probe position it must be under 1 cm: the navigation's rates are
-    good to 0.2 mrad/s, which leaves a few millimetres. Interpolated IMU means read -3.5 cm
-    (they lose about 1 % of the angular acceleration, at 2.6 m aft of the IMU)."""
+    good to 0.2 mrad/s, which leaves a few millimetres: -5.5 mm. Interpolated IMU means read
+    -5.3 mm here; they lose about 1.5 % of the angular acceleration at 1.5 Hz (the test
+    above), which read -3.5 cm while the simulator's gust roll had the anti-dihedral sign
+    and larger angular accelerations at the probe."""
     from processing.diagnostics.streams import PROBE_RIGID_BAND_HZ, _band_limited
     from processing.pipeline import run_flight
 
@@ -430,4 +432,4 @@ def test_the_probe_kinematics_agree_with_the_simulator_to_a_centimetre(tmp_path)
 
     assert abs(reading(True)) < 0.01
     assert abs(reading(True, smoothed=True)) < 0.01  # w' over one more window, as streamed
-    assert reading(False) < -0.02
+    assert abs(reading(False)) < 0.01

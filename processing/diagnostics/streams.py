@@ -42,14 +42,15 @@ PROBE_RIGID_BAND_HZ = (0.1, 2.0)
 #: less its load-factor part reads +0.004 and -0.010; docs/diagnostics.md).
 BENT_PROBE_RIGID = False
 #: the rigid-wing residual from the IMU's exact means over each probe window
-#: (``FlexOptions.integral_means``): the chain's kinematics then agree with the
-#: simulator's to 2 mm of probe position where the interpolated means read -35 mm (short
-#: flight, seed 475), and the probe lever arm at -0.3 m reads -0.141 and -0.080 m where
-#: they read -0.176 and -0.120 (seeds 110, 111). w' is taken over one more window
-#: (``integral_wdot_smoothed``): exact, it carries twice the gyro noise, and the ADP delay
-#: read from the short flights went +5.2 ms on seed 101 (40 ms) against +3.2 smoothed
-#: and +0.6 with interpolated means; over ten short flights, RMS 2.0, 1.5 and 0.9 ms.
-PROBE_RIGID_INTEGRAL_MEANS = True
+#: (``FlexOptions.integral_means``) rather than interpolated ones. Off: with the simulator's
+#: gust roll of the dihedral sign, both read the true probe position to 6 mm (short flight,
+#: seed 475: -5.5 mm exact, -5.3 interpolated), and the interpolated means carry half the
+#: noise: the ADP delay (40 ms, seeds 100-103) reads -0.1, +1.0, +1.2, +1.9 ms off
+#: (RMS 1.2) against +3.4, +1.4, +1.5, -1.9 (RMS 2.3) with exact means and w' smoothed over
+#: one more window (``integral_wdot_smoothed``); the probe lever arm -0.031, -0.037 m off
+#: at -0.3 m (seeds 110, 111) and -0.032 at 0.5 m (seed 101) against -0.021, +0.084 and
+#: -0.019. The exact means mattered while that roll had the anti-dihedral sign (-35 mm).
+PROBE_RIGID_INTEGRAL_MEANS = False
 
 
 def manoeuvre_context(nav: pd.DataFrame | None, t: np.ndarray) -> pd.DataFrame | None:
@@ -210,9 +211,10 @@ def rigid_probe_residual(state, bent: bool = False
 
     The IMU's force and rates are its interpolated means over each probe window, or its
     exact ones (``PROBE_RIGID_INTEGRAL_MEANS``): interpolated means lose 0.6-1.2 % of the
-    angular acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU reads as a
-    probe 4 cm further forward (short flight, seed 475, nominal simulator: -0.082 m with
-    the declared position right, -0.043 with exact means).
+    angular acceleration at 0.1-2 Hz, which at the probe's 2.6 m aft of the IMU read as a
+    probe 4 cm further forward while the simulator's gust roll had the anti-dihedral sign
+    (short flight, seed 475: -0.082 m with the declared position right, -0.043 with exact
+    means); with the dihedral sign they read alike (``PROBE_RIGID_INTEGRAL_MEANS``).
 
     ``bent``: minus what the probe senses on the wing as the flexure product bends it
     (``flexure.bent_probe_accel``) where wing flexure is modelled and the product exists.
