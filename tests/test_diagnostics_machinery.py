@@ -641,3 +641,43 @@ def test_a_vertical_wind_that_lifts_the_aircraft_is_the_air_not_an_error():
             assert (air[0]["stream"], air[0]["component"], air[0]["column"]) == \
                 ("wind", "w", "accel_down_ms2")
             assert air[0]["r"] == pytest.approx(-0.6 / np.sqrt(1.36), abs=0.05)
+
+
+def test_a_wind_that_follows_a_rate_only_in_turbulence_is_the_air_and_in_still_air_an_error():
+    """The air drives the aircraft's rates with signs its dynamics set (the simulator's lateral
+    gust with the roll rate, r = -0.26 on seed 612's leg for the truth's wind as for the
+    chain's): such a correlation is stated. One that holds where the air is still, as the
+    wind error a motion makes does, is listed; with no still air to test it, it is stated with
+    that said."""
+    from processing.diagnostics.loop import unexplained
+    from processing.diagnostics.run import air_response_lines
+    from processing.diagnostics.streams import AIR_RESPONSE, STILL_AIR_W_MS
+
+    rng = np.random.default_rng(11)
+    t = np.arange(2400.0)
+    rough = t >= 1200  # the first 20 minutes in still air
+    p = rng.normal(size=t.size)
+    meta = {"std": [1.0, 1.0, 1.0], "air_response": AIR_RESPONSE,
+            "still_air": {"column": "turbulence_w_ms", "below_ms": STILL_AIR_W_MS}}
+    cases = {"air": (np.where(rough, 0.6, 0.0), np.where(rough, 0.6, 0.1), False),
+             "error": (np.full(t.size, 0.5), np.where(rough, 0.6, 0.1), True),
+             "no still air": (np.full(t.size, 0.6), np.full(t.size, 0.6), False)}
+    for name, (gain, level, listed) in cases.items():
+        v = gain * p + rng.normal(size=t.size)
+        vals = np.column_stack([rng.normal(size=t.size), v, rng.normal(size=t.size)])
+        ctx = pd.DataFrame({"manoeuvre": "level", "p_dps": p, "turbulence_w_ms": level})
+        st = ResidualStream("wind", t, vals, np.ones_like(vals), ["u", "v", "w"], ctx, 1.0, meta)
+        air: list = []
+        left = unexplained(ChainRun({"wind": st}), air_response=air)
+        assert bool(left) is listed, (name, left)
+        if listed:
+            m = left[0]["motion"][0]
+            assert (m["component"], m["column"]) == ("v", "p_dps")
+            assert m["still_air_r"] == pytest.approx(0.5 / np.sqrt(1.25), abs=0.08)
+            continue
+        assert [(a["component"], a["column"], a["why"]) for a in air] == \
+            [("v", "p_dps", "turbulence")]
+        text = air_response_lines(air)
+        assert "follows the aircraft's motion in turbulence" in text
+        assert ("not in its 1200 s of still air" in text) is (name == "air")
+        assert ("0 s of still air, too few" in text) is (name == "no still air")

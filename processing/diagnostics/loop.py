@@ -451,15 +451,57 @@ def unexplained(run: ChainRun, p_floor: float = 1e-6, min_r: float = 0.2,
         air = st.meta.get("air_response", {})
         # the stream's expected motions are already partialled out by stream_tests
         motion = [m for m in t["motion"] if m["p_value"] < p_floor and abs(m["r"]) >= min_r]
-        by_air = [m for m in motion
+        by_air = [{**m, "why": "sign"} for m in motion
                   if np.sign(m["r"]) == air.get((m["component"], m["column"]), 0)]
-        motion = [m for m in motion if m not in by_air]
+        motion = [m for m in motion if not any(m["column"] == a["column"] and
+                                               m["component"] == a["component"]
+                                               for a in by_air)]
+        if motion and "still_air" in st.meta:
+            motion, turbulent = in_still_air(st, motion, p_floor, min_r)
+            by_air += turbulent
         if air_response is not None:
             air_response.extend({"stream": name, **m} for m in by_air)
         if not (bad_nis or biased or motion):
             continue
         out.append(_failure(name, t, bad_nis, biased, motion, p_floor))
     return out
+
+
+#: still-air samples (1 Hz wind blocks) below which a motion correlation cannot be tested
+#: apart from the air's forcing, and the p-value it must reach there (fewer samples)
+MIN_STILL_AIR_SAMPLES = 300
+STILL_AIR_P = 1e-3
+
+
+def in_still_air(st, motion: list, p_floor: float, min_r: float) -> tuple[list, list]:
+    """Split a stream's motion correlations into those that hold in still air (listed) and
+    those seen only in turbulence, where the air drives the aircraft's rates (stated).
+
+    A wind error made by the aircraft's motion is there in still air as in turbulence; the
+    air's forcing is not. Returns (still-air failures, each with its still-air r and p;
+    turbulence entries with ``why`` = "turbulence", the still-air RMS and samples).
+    """
+    rule = st.meta["still_air"]
+    col = rule["column"]
+    if st.context is None or col not in st.context:
+        return motion, []
+    level = st.context[col].to_numpy(float)
+    still = np.isfinite(level) & (level < rule["below_ms"])
+    gusts = float(np.sqrt(np.nanmean(level ** 2))) if level.size else float("nan")
+    there = {}
+    if still.sum() >= MIN_STILL_AIR_SAMPLES:
+        for m in stream_tests(st.subset(still))["motion"]:
+            there[(m["component"], m["column"])] = m
+    kept, turbulent = [], []
+    for m in motion:
+        s = there.get((m["component"], m["column"]))
+        if s is not None and s["p_value"] < STILL_AIR_P and abs(s["r"]) >= min_r:
+            kept.append({**m, "still_air_r": s["r"], "still_air_p": s["p_value"]})
+        else:
+            turbulent.append({**m, "why": "turbulence", "turbulence_w_ms": gusts,
+                              "still_air_samples": int(still.sum()),
+                              "still_air_r": None if s is None else s["r"]})
+    return kept, turbulent
 
 
 def _failure(name: str, t: dict, bad_nis: bool, biased: list, motion: list,

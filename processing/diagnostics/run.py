@@ -18,7 +18,7 @@ import pandas as pd
 from processing.config import AircraftConfig, load_aircraft, reference_aircraft
 from processing.diagnostics.catalogue import catalogue
 from processing.diagnostics.flight_chain import FlightChain
-from processing.diagnostics.loop import closed_loop
+from processing.diagnostics.loop import MIN_STILL_AIR_SAMPLES, closed_loop
 from processing.ingest.flights import ingest
 from processing.provenance import PROCESSING_VERSION, write_json_atomic
 
@@ -248,16 +248,36 @@ def summary_html(doc: dict) -> str:
     if weak:
         blind += (f"<li>not found, but this flight could not have found them at a size that "
                   f"matters: {weak}</li>")
-    air = "; ".join(f"<b>{html.escape(a['stream'])}</b> {html.escape(a['component'])} with "
-                    f"{html.escape(a['motion'])}: r = {a['r']:+.2f}"
-                    for a in doc.get("air_response", []))
-    if air:
-        blind += (f"<li>follows the aircraft's motion as the air makes it (the aircraft's "
-                  f"response to gusts, not counted as unexplained; a wind error of the same "
-                  f"sign would look alike): {air}</li>")
+    blind += air_response_lines(doc.get("air_response", []))
     return (f"<ul id='summary'><li>found: {found}</li>"
             f"<li>changed in the products (final minus starting model): {changed}</li>{truth}"
             f"<li>unexplained: {left}</li>{blind}<li>degraded stages: {bad}</li></ul>")
+
+
+def air_response_lines(entries: list[dict]) -> str:
+    """The summary's lines for motion the residuals follow as the air makes the aircraft move:
+    with the sign a gust gives, or seen only in turbulence (not in the flight's still air)."""
+    def one(a):
+        return (f"<b>{html.escape(a['stream'])}</b> {html.escape(a['component'])} with "
+                f"{html.escape(a['motion'])}: r = {a['r']:+.2f}")
+
+    out = ""
+    signed = "; ".join(one(a) for a in entries if a.get("why", "sign") == "sign")
+    if signed:
+        out += (f"<li>follows the aircraft's motion as the air makes it (the aircraft's "
+                f"response to gusts, not counted as unexplained; a wind error of the same "
+                f"sign would look alike): {signed}</li>")
+    rough = [a for a in entries if a.get("why") == "turbulence"]
+    if rough:
+        still = rough[0]["still_air_samples"]
+        where = (f"not in its {still} s of still air" if still >= MIN_STILL_AIR_SAMPLES else
+                 f"the flight has {still} s of still air, too few to test it apart")
+        out += (f"<li>follows the aircraft's motion in turbulence (vertical gusts "
+                f"{rough[0]['turbulence_w_ms']:.2f} m/s RMS), where the air drives these "
+                f"motions; {where}, so it is not counted as unexplained, and a wind error "
+                f"made by these motions could not be told from it here: "
+                + "; ".join(one(a) for a in rough) + "</li>")
+    return out
 
 
 def write_html(doc: dict, folder: Path) -> Path:

@@ -350,10 +350,24 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
         # Robust spread (MAD) of the departures, per component.
         std = 1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0) if r.size else \
             np.ones(3)
+    ctx = manoeuvre_context(nav, t)
+    if ctx is not None:
+        ctx["turbulence_w_ms"] = running_rms(r[:, 2], TURBULENCE_WINDOW_S / WIND_BLOCK_S) \
+            if r.size else np.zeros(0)
     return ResidualStream("wind", t, r, np.broadcast_to(std, r.shape).copy(), ["u", "v", "w"],
-                          manoeuvre_context(nav, t), rate_hz=1.0 / WIND_BLOCK_S,
+                          ctx, rate_hz=1.0 / WIND_BLOCK_S,
                           meta={"std": np.asarray(std).tolist(),
-                                "air_response": AIR_RESPONSE})
+                                "air_response": AIR_RESPONSE,
+                                "still_air": {"column": "turbulence_w_ms",
+                                              "below_ms": STILL_AIR_W_MS}})
+
+
+def running_rms(x: np.ndarray, window: float) -> np.ndarray:
+    """Centred RMS of ``x`` over ``window`` samples (fewer at the ends)."""
+    k = max(int(round(window)), 1)
+    num = np.convolve(np.nan_to_num(x) ** 2, np.ones(k), mode="same")
+    den = np.convolve(np.isfinite(x).astype(float), np.ones(k), mode="same")
+    return np.sqrt(num / np.maximum(den, 1.0))
 
 
 #: (component, motion column) -> sign of the correlation the air itself gives the wind with
@@ -362,6 +376,16 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
 #: this motion because the motion follows the air; a wind error proportional to the
 #: vertical acceleration with that sign would look the same.
 AIR_RESPONSE = {("w", "accel_down_ms2"): -1}
+#: The air drives the aircraft's rates too (dihedral roll, weathercock pitch and yaw), with
+#: signs and lags set by the aircraft's dynamics: the simulator's lateral gust goes with the
+#: roll rate at r = -0.26 on a strong-turbulence leg (seed 612, the truth's wind as the
+#: chain's), the independent generator's with the yaw rate and its updraft with the pitch
+#: rate at +0.24 to +0.39. So a wind that follows a rate is tested in still air, where the air
+#: cannot drive it (the classic check), and in turbulence it is stated, not listed: the
+#: vertical wind's RMS departure over ``TURBULENCE_WINDOW_S`` (m/s) below which the air is
+#: still. The default sky's free troposphere has 0.15 m/s gusts; the boundary layer 0.6.
+STILL_AIR_W_MS = 0.2
+TURBULENCE_WINDOW_S = 60.0
 
 
 def temperature_level_stream(temp: pd.DataFrame, segments: list[dict],
