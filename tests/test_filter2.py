@@ -197,7 +197,7 @@ def test_ambiguity_search_with_prior_off_by_0p3_deg(short):
     ang0 = np.array([tt["roll_rad"][0], tt["pitch_rad"][0], tt["heading_rad"][0]])
     ang0 = ang0 + np.array([0.3, 0.1, -0.3]) * DEG
     sig = np.array([0.2, 0.2, 0.2]) * DEG
-    ok, nint, ang, ratio, _ = f2.search_ambiguities(
+    ok, nint, ang, ratio, _, _ = f2.search_ambiguities(
         y, dlos, ang0, sig, 0.0, R_B, LAM, np.sqrt(2) * 0.0035 / LAM, 4.0, 3 * DEG, 3.0)
     assert ok and ratio > 3.0
     # Truth integers: the simulator's per-lock ambiguities (+ slips, none here); our
@@ -578,3 +578,34 @@ def test_report_and_columns(short_run):
               "slips_unflagged", "reinitialisations", "ambiguity_success"):
         assert k in rep
     assert fix.loc[~fix["valid"], "roll_rad"].isna().all()
+
+
+def test_the_search_fits_the_baseline_scale_of_antennas_surveyed_to_centimetres():
+    """The declared baseline 3.3 cm short of the true one (0.18 %, the mismatch draw of the
+    turbulence leg's seed 608: antennas surveyed to 1 cm per axis): with the scale held no
+    candidate passes the chi-square check, and filter 2 fixed 23 % of that flight's epochs;
+    with the scale fitted within its prior (2e-3) the true integers are found, and that
+    flight fixes 99.7 %. One epoch's eight DDs (5 mm of noise each) give the scale to a few
+    1e-4 (6 mm of baseline); filter 2's scale state refines it from there."""
+    rng = np.random.default_rng(4)
+    m = 8
+    los = rng.normal(size=(m + 1, 3))
+    los[:, 2] = -np.abs(los[:, 2])  # satellites above the horizon
+    los /= np.linalg.norm(los, axis=1)[:, None]
+    dlos = los[1:] - los[0]
+    ang = np.array([2.0, 3.0, 40.0]) * DEG
+    true_scale = 0.033 / np.linalg.norm(R_B)
+    pred, _ = f2.dd_geometry(ang, true_scale, dlos, R_B, LAM)
+    n_true = rng.integers(-40, 40, size=m).astype(float)
+    sigma_sd = np.sqrt(2) * 0.0035 / LAM
+    y = pred + n_true + rng.multivariate_normal(np.zeros(m), f2.dd_covariance(m, sigma_sd))
+    ang0 = ang + np.array([0.05, 0.02, -0.08]) * DEG
+    sig = np.array([0.1, 0.05, 0.15]) * DEG
+    held = f2.search_ambiguities(y, dlos, ang0, sig, 0.0, R_B, LAM, sigma_sd, 4.0, 3 * DEG, 3.0)
+    fitted = f2.search_ambiguities(y, dlos, ang0, sig, 0.0, R_B, LAM, sigma_sd, 4.0, 3 * DEG,
+                                   3.0, 2e-3)
+    assert not held[0] and held[4] > m + 5.0 * np.sqrt(2.0 * m)
+    ok, nint, _, ratio, chi, scale = fitted
+    assert ok and ratio > 3.0 and chi < m + 5.0 * np.sqrt(2.0 * m)
+    assert np.array_equal(nint, n_true)
+    assert scale == pytest.approx(true_scale, abs=5e-4)

@@ -27,9 +27,9 @@ Ambiguities: one integer ``b_j`` per satellite and SD arc, defined up to one com
 so a change of reference satellite needs no transformation.  At (re)initialisation they are
 found by a search over roll and heading inside the prior's uncertainty box (each grid point
 rounds the DDs to a candidate integer vector; each distinct candidate gets a Gauss-Newton
-attitude fit with the prior as pseudo-measurement; the best is accepted on a ratio test and
-a chi-square check) and then verified over several epochs.  A satellite joining later, or
-one whose arc broke (lock counter, or an unflagged slip found by
+attitude and baseline-scale fit with their priors as pseudo-measurements; the best is
+accepted on a ratio test and a chi-square check) and then verified over several epochs.
+A satellite joining later, or one whose arc broke (lock counter, or an unflagged slip found by
 :func:`carrier_phase.detect_unflagged_slips`), is re-resolved by rounding once its predicted
 DD is certain to a small fraction of a cycle.  Innovation outliers on a minority of DDs drop
 those ambiguities; on a majority, or with too few satellites for too long, the filter is
@@ -366,30 +366,48 @@ def measurement_model(x, prior_ang, prior_rate, prior_std, rate_sigma, rate_lead
 
 # ------------------------------------------------------------------ ambiguity search
 @njit(cache=True)
-def _fit_attitude(y, dlos, rinv, ang0, pinv, start, scale, r_b, lam):
-    """Gauss-Newton attitude for fixed integers (y already integer-free); returns
-    (angles, DD chi-square, total cost)."""
+def _fit_attitude(y, dlos, rinv, ang0, pinv, start, scale0, scale_w, r_b, lam):
+    """Gauss-Newton attitude and baseline scale for fixed integers (y already integer-free),
+    each with its prior as pseudo-measurement (``scale_w``: the scale prior's inverse
+    variance; 0 holds the scale at ``scale0``); returns (angles, scale, DD chi-square,
+    total cost)."""
     a = start.copy()
+    s = scale0
+    k = 4 if scale_w > 0.0 else 3
     for _ in range(4):
-        pred, jac = dd_geometry(a, scale, dlos, r_b, lam)
+        pred, jac = dd_geometry(a, s, dlos, r_b, lam)
         res = y - pred
-        j3 = np.ascontiguousarray(jac[:, :3])
-        nmat = j3.T @ rinv @ j3 + pinv
-        rhs = j3.T @ rinv @ res - pinv @ (a - ang0)
-        a = a + np.linalg.solve(nmat, rhs)
-    pred, jac = dd_geometry(a, scale, dlos, r_b, lam)
+        jk = np.ascontiguousarray(jac[:, :k])
+        nmat = jk.T @ rinv @ jk
+        rhs = jk.T @ rinv @ res
+        nmat[:3, :3] += pinv
+        rhs[:3] -= pinv @ (a - ang0)
+        if k == 4:
+            nmat[3, 3] += scale_w
+            rhs[3] -= scale_w * (s - scale0)
+        step = np.linalg.solve(nmat, rhs)
+        a = a + step[:3]
+        if k == 4:
+            s = s + step[3]
+    pred, jac = dd_geometry(a, s, dlos, r_b, lam)
     res = y - pred
     chi = res @ rinv @ res
     da = a - ang0
-    return a, chi, chi + da @ pinv @ da
+    return a, s, chi, chi + da @ pinv @ da + scale_w * (s - scale0) ** 2
 
 
 @njit(cache=True)
 def search_ambiguities(y, dlos, ang0, sig, scale, r_b, lam, sigma_sd, k_box, max_box,
-                       ratio_min):
+                       ratio_min, scale_sigma=0.0):
     """Integer DDs from a roll-heading grid inside the prior box (see module docstring).
 
-    Returns (accepted, integers (m,), angles (3,), ratio second/best cost, best chi2).
+    Each candidate's fit takes the baseline scale too, within its prior ``scale_sigma``
+    (0: held at ``scale``): antennas surveyed to 1-2 cm per axis leave the declared 18 m
+    baseline some centimetres long or short, 0.1-0.2 cycles on a DD, and with the scale held
+    no candidate passes the chi-square check (seed 608 of the turbulence leg: 3.3 cm short,
+    best chi-square 96-155 for 8 DDs with the scale held, 3-6 with it fitted).
+    Returns (accepted, integers (m,), angles (3,), ratio second/best cost, best chi2,
+    scale).
     """
     m = y.size
     rcov = dd_covariance(m, sigma_sd)
@@ -434,20 +452,22 @@ def search_ambiguities(y, dlos, ang0, sig, scale, r_b, lam, sigma_sd, k_box, max
     best_c = -1
     best_ang = ang0.copy()
     best_chi = np.inf
+    best_scale = scale
+    scale_w = 1.0 / scale_sigma**2 if scale_sigma > 0.0 else 0.0
     for c in range(n_c):
-        a, chi, cost = _fit_attitude(y - cand[c], dlos, rinv, ang0, pinv, cand_ang[c], scale,
-                                     r_b, lam)
+        a, sc, chi, cost = _fit_attitude(y - cand[c], dlos, rinv, ang0, pinv, cand_ang[c],
+                                         scale, scale_w, r_b, lam)
         if cost < best:
             second = best
-            best, best_c, best_ang, best_chi = cost, c, a, chi
+            best, best_c, best_ang, best_chi, best_scale = cost, c, a, chi, sc
         elif cost < second:
             second = cost
     if best_c < 0:
-        return False, np.zeros(m), ang0.copy(), 0.0, np.inf
+        return False, np.zeros(m), ang0.copy(), 0.0, np.inf, scale
     ratio = second / max(best, 1e-9)
     chi_max = m + 5.0 * np.sqrt(2.0 * m)
     ok = ratio >= ratio_min and best_chi <= chi_max
-    return ok, cand[best_c].copy(), best_ang, ratio, best_chi
+    return ok, cand[best_c].copy(), best_ang, ratio, best_chi, best_scale
 
 
 # ------------------------------------------------------------------ the epoch loop
@@ -557,9 +577,9 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
             dlos = los[e, idx] - los[e, ref]
             sig = np.sqrt(np.array([p[0, 0], p[1, 1], p[2, 2]]))
             counters[1] += 1
-            ok, nint, ang, _, _ = search_ambiguities(y, dlos, x[:3].copy(), sig, scale_now,
-                                                     r_b_ep[e], lam, sigma_sd, k_box, max_box,
-                                                     ratio_min)
+            ok, nint, ang, _, _, fitted = search_ambiguities(
+                y, dlos, x[:3].copy(), sig, scale_now, r_b_ep[e], lam, sigma_sd, k_box,
+                max_box, ratio_min, np.sqrt(p[n - 1, n - 1]) if scale_state else 0.0)
             if ok:
                 counters[2] += 1
                 mode = 1
@@ -573,6 +593,8 @@ def _run(t, sd, arc, los, el, prior_ang, prior_rate, rate_lead, prior_std, meas_
                     amb[s] = nint[c]
                     amb_arc[s] = arc[e, s]
                 x[:3] = ang
+                if scale_state:
+                    x[n - 1] = fitted
             else:
                 ref = -1
         elif mode > 0 and ref < 0 and n_avail > 0:
