@@ -42,21 +42,28 @@ def short101(tmp_path_factory):
     return ingest(root / "drive").flights[0], load_aircraft(root / "aircraft.toml")
 
 
-@pytest.mark.parametrize("droop", [True, False])
-def test_filter2_starts_on_the_ground_only_with_the_droop(short101, droop):
-    """Short flight seed 101: with the droop the ambiguities verify on the ground and
-    filter 2 fixes > 95 % of the epochs; with the flight shape on the ground
-    (``[wing] parked_droop = false``) every verification failed and the stage is
-    degraded. The bending per g behind the droop is the flexure filter's, within
-    0.1 m/g of the simulated 0.6 (one 30 deg orbit, 0.15 g, observes it)."""
+def test_filter2_starts_on_the_ground_with_the_droop(short101):
+    """Short flight seed 101: with the droop the ambiguities verify on the ground at the
+    first search and filter 2 fixes > 95 % of the epochs (99.0 %). With the flight shape on
+    the ground (``[wing] parked_droop = false``) the first fix fails its verification and
+    filter 2 searches again and again (37 searches, 97.1 % fixed): the search's fitted
+    baseline scale takes up the droop's shortening until the aircraft flies, where every
+    verification failed while the search held the scale. The bending per g behind the
+    droop is the flexure filter's, within 0.1 m/g of the simulated 0.6 (one 30 deg orbit,
+    0.15 g, observes it)."""
     flight, cfg = short101
-    cfg = dataclasses.replace(cfg, wing=dataclasses.replace(cfg.wing, parked_droop=droop))
-    state = FlightState(flight, cfg)
-    navigation_stage(state)
-    f2 = state.report["stages"]["filter2"]
-    k = state.report["navigation"]["antenna_flex"]["parked_droop_m_per_g"]
-    if droop:
-        assert f2["status"] == "ok" and f2["checks"]["fix_fraction"]["value"] > 0.95
-        assert k == pytest.approx(0.6, abs=0.1)
-    else:
-        assert f2["status"] == "degraded" and k == 0.0
+    runs = {}
+    for droop in (True, False):
+        c = dataclasses.replace(cfg, wing=dataclasses.replace(cfg.wing, parked_droop=droop))
+        state = FlightState(flight, c)
+        navigation_stage(state)
+        runs[droop] = (state.report["stages"]["filter2"],
+                       state.report["navigation"]["filter2_report"],
+                       state.report["navigation"]["antenna_flex"]["parked_droop_m_per_g"])
+    (f2, rep, k), (f2_off, rep_off, k_off) = runs[True], runs[False]
+    assert f2["status"] == "ok" and f2["checks"]["fix_fraction"]["value"] > 0.95
+    assert rep["verification_failures"] == 0 and rep["searches"] <= 2
+    assert k == pytest.approx(0.6, abs=0.1)
+    assert k_off == 0.0
+    assert rep_off["verification_failures"] >= 1 and rep_off["searches"] >= 10
+    assert f2_off["checks"]["fix_fraction"]["value"] < f2["checks"]["fix_fraction"]["value"]
