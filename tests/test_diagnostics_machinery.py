@@ -681,3 +681,12 @@ def test_a_wind_that_follows_a_rate_only_in_turbulence_is_the_air_and_in_still_a
         assert "follows the aircraft's motion in turbulence" in text
         assert ("not in its 1200 s of still air" in text) is (name == "air")
         assert ("0 s of still air, too few" in text) is (name == "no still air")
+
+
+def test_the_turbulence_level_has_one_value_per_sample_on_a_record_shorter_than_its_window():
+    from processing.diagnostics.streams import running_rms
+
+    x = np.full(30, 0.3)
+    level = running_rms(x, 60.0)
+    assert level.shape == (30,) and np.allclose(level, 0.3)
+    assert np.allclose(running_rms(np.r_[np.zeros(100), np.ones(100)], 10.0)[[0, -1]], [0, 1])

@@ -365,8 +365,9 @@ def wind_stream(wind: pd.DataFrame, nav: pd.DataFrame | None,
 
 
 def running_rms(x: np.ndarray, window: float) -> np.ndarray:
-    """Centred RMS of ``x`` over ``window`` samples (fewer at the ends)."""
-    k = max(int(round(window)), 1)
+    """Centred RMS of ``x`` over ``window`` samples (fewer at the ends; the whole record
+    when it is shorter than the window)."""
+    k = min(max(int(round(window)), 1), max(x.size, 1))
     num = np.convolve(np.nan_to_num(x) ** 2, np.ones(k), mode="same")
     den = np.convolve(np.isfinite(x).astype(float), np.ones(k), mode="same")
     return np.sqrt(num / np.maximum(den, 1.0))
