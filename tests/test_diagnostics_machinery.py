@@ -18,7 +18,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from processing.diagnostics.loop import Candidate, ChainRun, closed_loop, vertical_wind_objection
+from processing.diagnostics.loop import (
+    Candidate,
+    ChainRun,
+    closed_loop,
+    rss_on_common_samples,
+    vertical_wind_objection,
+)
 from processing.diagnostics.residual_tests import ResidualStream, ljung_box, stream_tests
 from processing.diagnostics.run import diagnose_flight
 
@@ -690,3 +696,21 @@ def test_the_turbulence_level_has_one_value_per_sample_on_a_record_shorter_than_
     level = running_rms(x, 60.0)
     assert level.shape == (30,) and np.allclose(level, 0.3)
     assert np.allclose(running_rms(np.r_[np.zeros(100), np.ones(100)], 10.0)[[0, -1]], [0, 1])
+
+
+def test_a_line_search_compares_two_runs_on_the_samples_both_kept():
+    """A filter's gate lets one epoch more through in the second run, with z = 5: over each
+    run's own samples the second run's sum is the larger although every shared residual
+    is smaller; on the shared samples it is the smaller, by what the parameter changed."""
+    t = np.arange(100) * 0.2
+    vals = np.full((100, 1), 1.0)
+    first = ResidualStream("velocity", t, vals.copy(), np.ones_like(vals), ["e"])
+    first.values[50] = np.nan  # gated out
+    second = ResidualStream("velocity", t, 0.9 * vals, np.ones_like(vals), ["e"])
+    second.values[50] = 5.0
+    a, b = ChainRun({"velocity": first}), ChainRun({"velocity": second})
+    own = [float(np.sum(r.streams["velocity"].normalised[r.streams["velocity"].valid()] ** 2))
+           for r in (a, b)]
+    assert own[1] > own[0]
+    sa, sb = rss_on_common_samples(a, b, ["velocity", "absent"])
+    assert sa == pytest.approx(99.0) and sb == pytest.approx(99 * 0.81)

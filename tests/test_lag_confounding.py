@@ -61,3 +61,16 @@ def test_speed_changes_separate_them():
     assert c["separable"] and c["dx_std_lag_free_m"] < 0.1
     assert c["separating_manoeuvres"][0]["manoeuvre"] == "straight"
 
+
+
+def test_a_lag_that_wanders_as_the_filter_lets_it_separates_them_less():
+    """The bound with the lag a random walk: with a walk of 1e-6 ms/sqrt(s) it is the
+    constant lag's (to 1e-4); with the filter's 1.3 ms/sqrt(s) it is larger, and the
+    verdict and the sentence follow it."""
+    nav, stream = _flight(speed_change=True)
+    still = lag_lever_confounding(stream, nav, lag_walk_ms_per_sqrt_s=1e-6)
+    assert still["dx_std_lag_walk_m"] == pytest.approx(still["dx_std_lag_free_m"], rel=1e-4)
+    walking = lag_lever_confounding(stream, nav, lag_walk_ms_per_sqrt_s=1.3)
+    assert walking["dx_std_lag_walk_m"] > 1.5 * walking["dx_std_lag_free_m"]
+    assert walking["separable"] == (walking["dx_std_lag_walk_m"] <= 0.1)
+    assert "wandering as the filter lets it, 1.3 ms/sqrt(s)" in walking["description"]

@@ -38,6 +38,7 @@ import numpy as np
 from processing.config import AircraftConfig, ConfigError
 from processing.diagnostics.lag_confounding import lag_lever_confounding
 from processing.diagnostics.loop import Candidate
+from processing.navigation.filter1 import Filter1Options
 from processing.navigation.imu_calibration import ACCEL_AXES, CROSS_AXIS, GYRO_AXES
 from processing.temperature.product import recovery_calibration, recovery_in_use
 
@@ -85,7 +86,9 @@ def _lag_confounding(cfg, run) -> dict | None:
         return None
     state = run.extra.get("state")
     nav = state.products.get("navigation") if state is not None else None
-    return lag_lever_confounding(run.streams.get("gps_velocity"), nav)
+    walk = float(cfg.imu.get("gps_lag_rw_s_per_sqrt_s", Filter1Options.gps_lag_rw_s_per_sqrt_s))
+    return lag_lever_confounding(run.streams.get("gps_velocity"), nav,
+                                 lag_walk_ms_per_sqrt_s=walk * 1e3)
 
 
 def _probe_dx(cfg, values):

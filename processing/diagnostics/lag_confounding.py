@@ -56,16 +56,41 @@ def _correlation(x: np.ndarray, y: np.ndarray) -> float:
     return float(abs(np.sum(x * y)) / np.sqrt(nx * ny))
 
 
-def lag_lever_confounding(stream, nav: pd.DataFrame | None,
-                          size_m: float = 0.1) -> dict | None:
+def dx_std_beside_walking_lag(g_lag: np.ndarray, g_dx: np.ndarray, t: np.ndarray,
+                              walk_ms_per_sqrt_s: float) -> float:
+    """Std (m) of a constant fore-aft error estimated beside a lag that is a random walk of
+    ``walk_ms_per_sqrt_s``, from the weighted signatures per epoch (rows: epochs, columns:
+    N/E/D; unit noise after weighting) by a two-state Kalman filter over the epochs.
+
+    For a constant the filter's last covariance is the smoothed one. With no walk it is the
+    constant lag's bound. The loop in pure floats: a 4-hour flight's 72000 epochs take a
+    fraction of a second.
+    """
+    a = np.sum(g_lag * g_lag, axis=1)
+    b = np.sum(g_lag * g_dx, axis=1)
+    c = np.sum(g_dx * g_dx, axis=1)
+    q = walk_ms_per_sqrt_s**2 * np.diff(t, prepend=t[0])
+    p00, p01, p11 = 1e6, 0.0, 1e4  # diffuse: 1 s of lag, 100 m
+    for ak, bk, ck, qk in zip(a.tolist(), b.tolist(), c.tolist(), q.tolist(), strict=True):
+        p00 += qk
+        det = p00 * p11 - p01 * p01
+        y00, y01, y11 = p11 / det + ak, -p01 / det + bk, p00 / det + ck
+        det = y00 * y11 - y01 * y01
+        p00, p01, p11 = y11 / det, -y01 / det, y00 / det
+    return float(np.sqrt(p11))
+
+
+def lag_lever_confounding(stream, nav: pd.DataFrame | None, size_m: float = 0.1,
+                          lag_walk_ms_per_sqrt_s: float = 0.0) -> dict | None:
     """The confounding on the GPS-velocity stream's epochs, weighed by their predicted std.
 
     Returns the correlation of the two signatures (1: indistinguishable), the lag in ms that
     a 1 m fore-aft error looks like (its projection), the lever arm's standard deviation
-    with the lag known and with a constant lag free beside it (white innovations: a lower
-    bound; the lag's own wander takes up more), whether the latter is within ``size_m``
-    (the flight separates them), the manoeuvre classes where they are least alike and a
-    sentence saying so; None without a navigation.
+    with the lag known, with a constant lag free beside it, and with the lag wandering as
+    the filter lets it (``lag_walk_ms_per_sqrt_s``, its random walk; white innovations, so
+    each a lower bound), whether the last is within ``size_m`` (the flight separates them),
+    the manoeuvre classes where they are least alike and a sentence saying so; None without
+    a navigation.
     """
     if stream is None or nav is None or not len(nav) or stream.time_s.size < 10:
         return None
@@ -78,6 +103,8 @@ def lag_lever_confounding(stream, nav: pd.DataFrame | None,
     std_known = 1.0 / np.sqrt(info) if info > 0 else float("inf")
     std_free = std_known / np.sqrt(max(1.0 - corr**2, 1e-12)) if np.isfinite(corr) \
         else float("inf")
+    std_walk = dx_std_beside_walking_lag(g_lag, g_dx, stream.time_s, lag_walk_ms_per_sqrt_s) \
+        if lag_walk_ms_per_sqrt_s > 0 else std_free
     per = []
     ctx = stream.context
     if ctx is not None and "manoeuvre" in ctx:
@@ -90,7 +117,9 @@ def lag_lever_confounding(stream, nav: pd.DataFrame | None,
     per.sort(key=lambda d: (d["correlation"], -d["epochs"]))
     out = {"with_state": "gps_lag", "correlation": corr, "lag_ms_per_m": lag_ms_per_m,
            "dx_std_lag_known_m": float(std_known), "dx_std_lag_free_m": float(std_free),
-           "size_m": size_m, "separable": bool(std_free <= size_m),
+           "lag_walk_ms_per_sqrt_s": float(lag_walk_ms_per_sqrt_s),
+           "dx_std_lag_walk_m": float(std_walk),
+           "size_m": size_m, "separable": bool(std_walk <= size_m),
            "separating_manoeuvres": per[:3]}
     out["description"] = describe(out)
     return out
@@ -104,9 +133,13 @@ def describe(c: dict) -> str:
             f"{c['correlation']:.3f}, a 1 m fore-aft error looks like "
             f"{abs(c['lag_ms_per_m']):.1f} ms of lag; with the lag free the flight fixes "
             f"the lever arm to +- {c['dx_std_lag_free_m']:.2g} m at best "
-            f"(+- {c['dx_std_lag_known_m']:.2g} with it known)")
+            f"(+- {c['dx_std_lag_known_m']:.2g} with it known")
+    if c.get("lag_walk_ms_per_sqrt_s"):
+        head += (f", +- {c['dx_std_lag_walk_m']:.2g} with the lag wandering as the filter "
+                 f"lets it, {c['lag_walk_ms_per_sqrt_s']:.2g} ms/sqrt(s)")
+    head += ")"
     verdict = ("" if c["separable"] else
                f"; this flight's manoeuvres cannot separate them to {c['size_m']:g} m (turns "
-               "at one speed, too few speed changes): the lag state takes up part of the "
-               "lever-arm error")
+               "at one speed, too few speed changes, or a lag that may wander between "
+               "them): the lag state takes up part of the lever-arm error")
     return head + verdict + (f"; least alike in {where}" if where else "")

@@ -349,10 +349,30 @@ def untestable_entry(cand: Candidate, base: ChainRun) -> dict:
     return {"effect": cand.name, "streams": why}
 
 
-def _rss(run: ChainRun, streams: list[str]) -> float:
-    """Sum of squared normalised residuals over a candidate's streams."""
-    return float(sum(np.nansum(run.streams[n].normalised[run.streams[n].valid()] ** 2)
-                     for n in streams if n in run.streams))
+def rss_on_common_samples(a: ChainRun, b: ChainRun, streams: list[str]) -> tuple[float, float]:
+    """Sums of squared normalised residuals of two runs over a candidate's streams, each
+    stream taken on the sample times valid in both.
+
+    A filter's gate admits or rejects an epoch or two as the configuration moves, and one
+    epoch near the gate carries a z^2 of 10-20: sums over each run's own samples then jump
+    by more than a step of the parameter changes them (calibration flight, antennas 0.3 m
+    off: 8 epochs over 0.3 m moved the sum by 200 where the lever arm's own curvature gave
+    35 per 0.1 m), and a line search on them stalls. Compared on the same samples, the two
+    sums differ by what the parameter changes.
+    """
+    sa = sb = 0.0
+    for n in streams:
+        if n not in a.streams or n not in b.streams:
+            continue
+        x, y = a.streams[n], b.streams[n]
+        common, ia, ib = np.intersect1d(x.time_s[x.valid()], y.time_s[y.valid()],
+                                        assume_unique=False, return_indices=True)
+        if not common.size:
+            continue
+        za, zb = x.normalised[x.valid()][ia], y.normalised[y.valid()][ib]
+        sa += float(np.sum(za**2))
+        sb += float(np.sum(zb**2))
+    return sa, sb
 
 
 def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: int = 4):
@@ -376,7 +396,6 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
         res.variance_dof = float("inf")
     elif cand.parameters:
         run = chain.run(cand.nudge(config, estimate), changed=cand.name)
-        rss = _rss(run, cand.streams)
         for _ in range(steps):
             # Nudged from the model without the effect: a nudge adds its values to the
             # configuration it is given, so giving it the trial would count them twice.
@@ -391,13 +410,13 @@ def refine(chain: Chain, config: Any, cand: Candidate, res: ScoreResult, steps: 
                 new = {k: float(np.clip(v, -cand.bounds.get(k, np.inf),
                                         cand.bounds.get(k, np.inf))) for k, v in new.items()}
                 new_run = chain.run(cand.nudge(config, new), changed=cand.name)
-                new_rss = _rss(new_run, cand.streams)
+                rss, new_rss = rss_on_common_samples(run, new_run, cand.streams)
                 if new_rss <= rss:
                     break
                 scale *= 0.5
             else:
                 break
-            estimate, run, rss = new, new_run, new_rss
+            estimate, run = new, new_run
             if all(abs(scale * step.parameters[k]) < 0.1 * max(step.uncertainty[k], 1e-12)
                    for k in estimate):
                 break
