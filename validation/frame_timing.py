@@ -21,7 +21,6 @@ Run: ``python -m validation.frame_timing FOLDER ...``.
 from __future__ import annotations
 
 import argparse
-import glob
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +86,7 @@ def simulated_delays(folder: Path) -> dict:
     """Median stamp delay (ms) of the imu, adp and adp_accel streams from the truth, the
     ADP's beyond the simulated ``adp_time_offset``."""
     _, fl = _ingested(folder)
-    truth = Path(glob.glob(str(folder / "truth" / fl.flight_id))[0])
+    truth = folder / "truth" / fl.flight_id
     par = pd.read_parquet(truth / "parameters.parquet").set_index("name")["value"]
     adp_s = float(par.get("adp_time_offset_s", 0.0))
     imu = pd.read_parquet(truth / "imu_errors.parquet").gps_time_s.to_numpy()
