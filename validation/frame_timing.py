@@ -29,6 +29,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from processing.config import load_aircraft
 from processing.ingest.flights import ingest
+from processing.wind import body_rates_from_euler_rates
 
 #: low-pass of the cross-correlation (Hz): below the 4 Hz bending mode, which the truth's
 #: 20 Hz samples alias
@@ -105,10 +106,8 @@ def _body_rates(truth: pd.DataFrame) -> dict:
     t = truth.gps_time_s.to_numpy()
     phi, theta = np.deg2rad(truth.roll_deg.to_numpy()), np.deg2rad(truth.pitch_deg.to_numpy())
     psi = np.unwrap(np.deg2rad(truth.heading_deg.to_numpy()))
-    dphi, dtheta, dpsi = (np.gradient(a, t) for a in (phi, theta, psi))
-    return {"p": dphi - dpsi * np.sin(theta),
-            "q": dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta),
-            "r": -dtheta * np.sin(phi) + dpsi * np.cos(phi) * np.cos(theta)}
+    w = body_rates_from_euler_rates(phi, theta, *(np.gradient(a, t) for a in (phi, theta, psi)))
+    return {"p": w[:, 0], "q": w[:, 1], "r": w[:, 2]}
 
 
 def truth_file_delays(folder: Path) -> dict:
